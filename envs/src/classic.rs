@@ -1,0 +1,1 @@
+//! Classic control environments (Gymnasium dynamics, for comparisons with SB3).

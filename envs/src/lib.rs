@@ -1,0 +1,7 @@
+//! moc environments, each registered as a plugin of kind `env`. Binaries and tests force-link
+//! this crate with `use moc_envs as _;`.
+
+pub mod classic;
+
+/// Call from a binary or test to make sure this crate (and its registrations) is linked.
+pub fn link() {}

@@ -1,0 +1,196 @@
+//! The agent contract: acts on (observation, curriculum context), learns from rollouts, and
+//! exposes the critic that MOC's outer objective differentiates through.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::backend::Tensor;
+use crate::error::Result;
+use crate::space::BoxSpace;
+
+/// Sizes an agent is built for.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AgentInit {
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action space (the agent's outputs are mapped into it by the env's clipping).
+    pub action: BoxSpace,
+    /// Size of the curriculum context concatenated to the observation (0 for none).
+    pub context_dim: usize,
+    /// Number of environment copies stepped together.
+    pub n_envs: usize,
+    /// Seed of the agent's parameter init and action sampling.
+    pub seed: u64,
+}
+
+/// Actions for a batch of observations.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ActOutput {
+    /// `batch * action_dim` actions, row-major.
+    pub actions: Vec<f32>,
+    /// `log pi(a | s, c)` per row.
+    pub log_probs: Vec<f32>,
+    /// `V(s, c)` per row.
+    pub values: Vec<f32>,
+}
+
+/// `n_steps x n_envs` transitions, time-major (`index = t * n_envs + env`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Rollout {
+    /// Copies stepped together.
+    pub n_envs: usize,
+    /// Steps per copy.
+    pub n_steps: usize,
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub act_dim: usize,
+    /// Context size (0 for none).
+    pub context_dim: usize,
+    /// Observations `s_t`.
+    pub obs: Vec<f32>,
+    /// Curriculum contexts `c_t` the agent acted on.
+    pub contexts: Vec<f32>,
+    /// Actions `a_t`.
+    pub actions: Vec<f32>,
+    /// `log pi(a_t | s_t, c_t)` at collection time.
+    pub log_probs: Vec<f32>,
+    /// `V(s_t, c_t)` at collection time.
+    pub values: Vec<f32>,
+    /// Rewards `r_t` (environment reward plus any curriculum shaping).
+    pub rewards: Vec<f32>,
+    /// The episode ended in a terminal state after step `t`.
+    pub terminated: Vec<bool>,
+    /// The episode was truncated after step `t`.
+    pub truncated: Vec<bool>,
+    /// `V(s_{t+1})` of the final observation where `truncated[t]` (0 elsewhere): time-limit
+    /// bootstrapping.
+    pub truncation_values: Vec<f32>,
+    /// Observations `s_{t+1}` (the true next observation, also at episode ends).
+    pub next_obs: Vec<f32>,
+    /// `V(s_T, c_T)` of the observation after the last step, per copy.
+    pub last_values: Vec<f32>,
+}
+
+impl Rollout {
+    /// An empty rollout with capacity for `n_steps * n_envs` transitions.
+    pub fn with_capacity(
+        n_envs: usize,
+        n_steps: usize,
+        obs_dim: usize,
+        act_dim: usize,
+        context_dim: usize,
+    ) -> Self {
+        let n = n_envs * n_steps;
+        Self {
+            n_envs,
+            n_steps: 0,
+            obs_dim,
+            act_dim,
+            context_dim,
+            obs: Vec::with_capacity(n * obs_dim),
+            contexts: Vec::with_capacity(n * context_dim),
+            actions: Vec::with_capacity(n * act_dim),
+            log_probs: Vec::with_capacity(n),
+            values: Vec::with_capacity(n),
+            rewards: Vec::with_capacity(n),
+            terminated: Vec::with_capacity(n),
+            truncated: Vec::with_capacity(n),
+            truncation_values: Vec::with_capacity(n),
+            next_obs: Vec::with_capacity(n * obs_dim),
+            last_values: Vec::new(),
+        }
+    }
+
+    /// Number of transitions (`n_steps * n_envs`).
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// Whether no transition is stored.
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// Empties the rollout, keeping its buffers.
+    pub fn clear(&mut self) {
+        self.n_steps = 0;
+        for v in [
+            &mut self.obs,
+            &mut self.contexts,
+            &mut self.actions,
+            &mut self.log_probs,
+            &mut self.values,
+            &mut self.rewards,
+            &mut self.truncation_values,
+            &mut self.next_obs,
+            &mut self.last_values,
+        ] {
+            v.clear();
+        }
+        self.terminated.clear();
+        self.truncated.clear();
+    }
+}
+
+/// Named scalar metrics of one update (losses, KL, clip fraction, ...).
+pub type LearnStats = BTreeMap<String, f64>;
+
+/// The differentiable critic MOC's outer objective needs.
+///
+/// Tensors are on the autodiff device; gradients flow from the outputs into the `context`
+/// inputs (and so into whatever produced them), never into the agent's own parameters unless
+/// the caller asks for it.
+pub trait Critic {
+    /// `Q(s, a, c)` for a batch: `obs [B, obs_dim]`, `action [B, act_dim]`,
+    /// `context [B, context_dim]` -> `[B]`.
+    fn q_value(&self, obs: Tensor<2>, action: Tensor<2>, context: Tensor<2>) -> Tensor<1>;
+
+    /// Samples `a' ~ pi(. | s, c)` with the reparameterisation trick (so gradients flow into
+    /// `context`) and returns `(a', log pi(a' | s, c))`, shapes `[B, act_dim]` and `[B]`.
+    fn sample_action(&self, obs: Tensor<2>, context: Tensor<2>, seed: u64)
+    -> (Tensor<2>, Tensor<1>);
+
+    /// `V(s, c)` for a batch, `[B]`.
+    fn value(&self, obs: Tensor<2>, context: Tensor<2>) -> Tensor<1>;
+
+    /// `log pi(a | s, c)` for a batch, `[B]`.
+    fn log_prob(&self, obs: Tensor<2>, context: Tensor<2>, action: Tensor<2>) -> Tensor<1>;
+}
+
+/// A learning agent.
+pub trait Agent: Send {
+    /// Acts on a batch: `obs` is `batch * obs_dim`, `context` is `batch * context_dim`.
+    /// Sampling uses the agent's own seeded RNG; `deterministic` takes the mode.
+    fn act(&mut self, obs: &[f32], context: &[f32], deterministic: bool) -> ActOutput;
+
+    /// `V(s, c)` for a batch (used for time-limit bootstrapping).
+    fn values(&mut self, obs: &[f32], context: &[f32]) -> Vec<f32>;
+
+    /// How many steps per copy the agent wants before each [`Agent::learn`].
+    fn rollout_steps(&self) -> usize;
+
+    /// One learning phase on a rollout; returns named metrics. A NaN or Inf loss is a
+    /// [`crate::MocError::Numeric`] naming the loss.
+    fn learn(&mut self, rollout: &Rollout) -> Result<LearnStats>;
+
+    /// The critic for MOC's outer objective, if the agent has one.
+    fn critic(&self) -> Option<&dyn Critic>;
+
+    /// The complete state (parameters, optimiser, RNG), for checkpoints.
+    fn save(&self) -> Result<Vec<u8>>;
+
+    /// Restores a state written by [`Agent::save`].
+    fn load(&mut self, bytes: &[u8]) -> Result<()>;
+}
+
+/// A builder of agents: the `#[typetag::serde]` config a manifest names by `type`.
+#[typetag::serde(tag = "type")]
+pub trait AgentConfig: Send + Sync + std::fmt::Debug {
+    /// Builds an agent for the given sizes.
+    fn build(&self, init: &AgentInit) -> Result<Box<dyn Agent>>;
+
+    /// Applies a `key=value` override (the CLI's `--set`); an unknown key lists the valid ones.
+    fn set(&mut self, key: &str, value: &str) -> Result<()>;
+}

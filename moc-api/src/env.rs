@@ -1,0 +1,266 @@
+//! The environment contract: Gymnasium semantics with settable initial states and goals.
+
+use rand::RngCore;
+use serde::{Deserialize, Serialize};
+
+use crate::error::Result;
+use crate::space::BoxSpace;
+
+/// What an environment declares about itself.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    /// Registered name, e.g. `point-maze` or `trifinger/pushing`.
+    pub name: String,
+    /// Observation space.
+    pub observation: BoxSpace,
+    /// Action space (normalised, usually `[-1, 1]^n`).
+    pub action: BoxSpace,
+    /// Space of goals a [`TaskSpec`] may set; `None` if the env has no goal.
+    pub goal: Option<BoxSpace>,
+    /// Space of initial states a [`TaskSpec`] may set; `None` if the start is not settable.
+    pub initial_state: Option<BoxSpace>,
+    /// Steps after which an episode is truncated.
+    pub episode_length: usize,
+    /// Top-down layout for pictures (arena extent and walls), if the env has one.
+    pub layout: Option<Layout>,
+}
+
+/// Top-down picture of an environment's arena, in the coordinates of [`StateSnapshot`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Layout {
+    /// `[x_min, x_max]` of the picture.
+    pub x_range: [f32; 2],
+    /// `[y_min, y_max]` of the picture.
+    pub y_range: [f32; 2],
+    /// Wall segments `[x0, y0, x1, y1]`.
+    pub walls: Vec<[f32; 4]>,
+    /// Circular arena radius around the origin, if the arena is a disc.
+    pub arena_radius: Option<f32>,
+}
+
+/// The task of one episode: an optional initial state and an optional goal.
+///
+/// `None` means "the environment's default distribution". A value outside the declared space
+/// is an error at reset, never silently clamped.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TaskSpec {
+    /// Initial state, a point of [`EnvSpec::initial_state`].
+    pub initial_state: Option<Vec<f32>>,
+    /// Goal, a point of [`EnvSpec::goal`].
+    pub goal: Option<Vec<f32>>,
+}
+
+impl TaskSpec {
+    /// A task that sets only the goal.
+    pub fn with_goal(goal: Vec<f32>) -> Self {
+        Self {
+            initial_state: None,
+            goal: Some(goal),
+        }
+    }
+
+    /// A task that sets only the initial state.
+    pub fn with_initial_state(initial_state: Vec<f32>) -> Self {
+        Self {
+            initial_state: Some(initial_state),
+            goal: None,
+        }
+    }
+
+    /// Checks both parts against the spec's spaces; errors name `task.goal` / `task.initial_state`.
+    pub fn validate(&self, spec: &EnvSpec) -> Result<()> {
+        check_part(&self.goal, &spec.goal, "task.goal", &spec.name)?;
+        check_part(
+            &self.initial_state,
+            &spec.initial_state,
+            "task.initial_state",
+            &spec.name,
+        )
+    }
+}
+
+fn check_part(
+    value: &Option<Vec<f32>>,
+    space: &Option<BoxSpace>,
+    field: &str,
+    env: &str,
+) -> Result<()> {
+    match (value, space) {
+        (None, _) => Ok(()),
+        (Some(v), Some(space)) => space.check(field, v),
+        (Some(_), None) => Err(crate::MocError::invalid(format!(
+            "{field}: env `{env}` has no settable {}",
+            field.trim_start_matches("task.")
+        ))),
+    }
+}
+
+/// Per-step information; at least the fractional success and the achieved goal.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Info {
+    /// Degree of task completion in `[0, 1]`.
+    pub fractional_success: f32,
+    /// Whether the task counts as solved at this step.
+    pub success: bool,
+    /// The achieved goal, in the coordinates of the goal space.
+    pub achieved_goal: Vec<f32>,
+    /// The goal the episode is pursuing.
+    pub desired_goal: Vec<f32>,
+}
+
+/// The result of one step.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Step {
+    /// Observation after the step.
+    pub obs: Vec<f32>,
+    /// Environment reward (before any curriculum shaping).
+    pub reward: f32,
+    /// The episode ended in a terminal state (no bootstrapping past it).
+    pub terminated: bool,
+    /// The episode was cut by the time limit (bootstrapping past it is correct).
+    pub truncated: bool,
+    /// Step information.
+    pub info: Info,
+}
+
+impl Step {
+    /// `terminated || truncated`.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// What a point in a [`StateSnapshot`] stands for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SnapshotRole {
+    /// The agent's body (point mass).
+    Agent,
+    /// A fingertip of the robot.
+    Fingertip,
+    /// A movable block.
+    Block,
+    /// A goal position.
+    Goal,
+    /// A fixed obstacle.
+    Obstacle,
+}
+
+/// Positions of the things worth drawing, for state-visitation maps and subgoal pictures.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StateSnapshot {
+    /// `(role, [x, y, z])` for every drawn body.
+    pub points: Vec<(SnapshotRole, [f32; 3])>,
+}
+
+impl StateSnapshot {
+    /// Positions of the points with the given role.
+    pub fn of(&self, role: SnapshotRole) -> impl Iterator<Item = [f32; 3]> + '_ {
+        self.points
+            .iter()
+            .filter(move |(r, _)| *r == role)
+            .map(|(_, p)| *p)
+    }
+}
+
+/// An environment with Gymnasium semantics.
+///
+/// `reset` must be called before the first `step` and after every step that is `done()`.
+/// Same seed, same task and same actions must give bit-identical trajectories.
+pub trait Environment: Send {
+    /// The declared spaces and episode length.
+    fn spec(&self) -> &EnvSpec;
+
+    /// Starts an episode; `task` parts that are `None` come from the default distribution
+    /// drawn with `seed`. A task outside the declared spaces is an error naming the field.
+    fn reset(&mut self, seed: u64, task: &TaskSpec) -> Result<Vec<f32>>;
+
+    /// Applies one action (length `spec().action.dim()`, clipped into the action box).
+    fn step(&mut self, action: &[f32]) -> Step;
+
+    /// A task from the environment's own task distribution (both parts set where settable).
+    fn sample_task(&self, rng: &mut dyn RngCore) -> TaskSpec;
+
+    /// Positions of the drawn bodies in the current state.
+    fn snapshot(&self) -> StateSnapshot;
+}
+
+/// A builder of environments: the `#[typetag::serde]` config a manifest names by `type`.
+#[typetag::serde(tag = "type")]
+pub trait EnvConfig: Send + Sync + std::fmt::Debug {
+    /// Builds one copy of the environment.
+    fn build(&self) -> Result<Box<dyn Environment>>;
+}
+
+/// `N` copies of one environment stepped together.
+pub struct VecEnv {
+    envs: Vec<Box<dyn Environment>>,
+    spec: EnvSpec,
+}
+
+impl VecEnv {
+    /// `n` copies built from one config; an error if `n == 0` or a build fails.
+    pub fn new(config: &dyn EnvConfig, n: usize) -> Result<Self> {
+        if n == 0 {
+            return Err(crate::MocError::invalid("VecEnv needs at least one copy"));
+        }
+        let envs = (0..n)
+            .map(|_| config.build())
+            .collect::<Result<Vec<_>>>()?;
+        let spec = envs[0].spec().clone();
+        Ok(Self { envs, spec })
+    }
+
+    /// Wraps existing copies (all must share one spec).
+    pub fn from_envs(envs: Vec<Box<dyn Environment>>) -> Result<Self> {
+        let first = envs
+            .first()
+            .ok_or_else(|| crate::MocError::invalid("VecEnv needs at least one copy"))?;
+        let spec = first.spec().clone();
+        if envs.iter().any(|e| e.spec() != &spec) {
+            return Err(crate::MocError::invalid("VecEnv copies have different specs"));
+        }
+        Ok(Self { envs, spec })
+    }
+
+    /// Number of copies.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Always false: a `VecEnv` has at least one copy.
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// The shared spec.
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    /// Resets copy `i`.
+    pub fn reset(&mut self, i: usize, seed: u64, task: &TaskSpec) -> Result<Vec<f32>> {
+        self.envs[i].reset(seed, task)
+    }
+
+    /// Steps every copy with its slice of `actions` (`len() * action_dim` values, copy-major).
+    pub fn step(&mut self, actions: &[f32]) -> Vec<Step> {
+        let a = self.spec.action.dim();
+        assert_eq!(actions.len(), a * self.envs.len(), "VecEnv::step: action batch size");
+        self.envs
+            .iter_mut()
+            .zip(actions.chunks_exact(a))
+            .map(|(env, act)| env.step(act))
+            .collect()
+    }
+
+    /// Copy `i`.
+    pub fn env(&self, i: usize) -> &dyn Environment {
+        self.envs[i].as_ref()
+    }
+
+    /// Copy `i`, mutably.
+    pub fn env_mut(&mut self, i: usize) -> &mut dyn Environment {
+        self.envs[i].as_mut()
+    }
+}

@@ -1,0 +1,232 @@
+//! The plugin registry: compiled-in plugins register with [`register_plugin!`]
+//! (`inventory`), native plugins register at run time through the C ABI ([`crate::native`]).
+//! Configs are `#[typetag::serde]` trait objects named by `type`.
+
+use std::sync::RwLock;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{MocError, Result};
+
+/// The kinds of plugin.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PluginKind {
+    /// An environment ([`crate::env::EnvConfig`]).
+    Env,
+    /// A MOC curriculum module ([`crate::curriculum::CurriculumModuleConfig`]).
+    CurriculumModule,
+    /// A whole curriculum ([`crate::curriculum::CurriculumConfig`]).
+    Curriculum,
+    /// A task-level teacher ([`crate::teacher::TeacherConfig`]).
+    Teacher,
+    /// An agent ([`crate::agent::AgentConfig`]).
+    Agent,
+    /// An outer objective ([`crate::curriculum::ObjectiveConfig`]).
+    Objective,
+}
+
+impl PluginKind {
+    /// Every kind, in listing order.
+    pub const ALL: [PluginKind; 6] = [
+        Self::Env,
+        Self::CurriculumModule,
+        Self::Curriculum,
+        Self::Teacher,
+        Self::Agent,
+        Self::Objective,
+    ];
+
+    /// The kebab-case name (`curriculum-module`, ...).
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::Env => "env",
+            Self::CurriculumModule => "curriculum-module",
+            Self::Curriculum => "curriculum",
+            Self::Teacher => "teacher",
+            Self::Agent => "agent",
+            Self::Objective => "objective",
+        }
+    }
+}
+
+impl std::fmt::Display for PluginKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A compiled-in plugin, submitted with [`register_plugin!`].
+pub struct Registration {
+    /// Kind.
+    pub kind: PluginKind,
+    /// Name, the `type` a manifest uses.
+    pub name: &'static str,
+    /// One-line description.
+    pub description: &'static str,
+    /// The default config as JSON (with its `type` field).
+    pub default_config: fn() -> serde_json::Value,
+}
+
+inventory::collect!(Registration);
+
+/// Registers a compiled-in plugin: its config type must implement `Default`, `Serialize` and
+/// the kind's config trait under `#[typetag::serde(name = NAME)]`.
+///
+/// ```ignore
+/// moc_api::register_plugin!(Teacher, "random", RandomConfig, "uniform tasks over the box");
+/// ```
+#[macro_export]
+macro_rules! register_plugin {
+    ($kind:ident, $name:literal, $config:ty, $description:literal) => {
+        $crate::inventory::submit! {
+            $crate::registry::Registration {
+                kind: $crate::registry::PluginKind::$kind,
+                name: $name,
+                description: $description,
+                default_config: || $crate::registry::tagged_default::<$config>($name),
+            }
+        }
+    };
+}
+
+/// The default of `C` serialised to JSON with `"type": name` first (used by
+/// [`register_plugin!`]).
+pub fn tagged_default<C: Default + Serialize>(name: &str) -> serde_json::Value {
+    let mut out = serde_json::Map::new();
+    out.insert("type".into(), serde_json::Value::String(name.into()));
+    if let serde_json::Value::Object(fields) =
+        serde_json::to_value(C::default()).expect("default config serialises")
+    {
+        out.extend(fields);
+    }
+    serde_json::Value::Object(out)
+}
+
+/// Where a plugin came from.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PluginSource {
+    /// Compiled into this binary.
+    Builtin,
+    /// Loaded from a native library at this path.
+    Native(String),
+}
+
+/// A listed plugin.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PluginInfo {
+    /// Kind.
+    pub kind: PluginKind,
+    /// Name.
+    pub name: String,
+    /// One-line description.
+    pub description: String,
+    /// Default config as JSON.
+    pub config: serde_json::Value,
+    /// Origin.
+    pub source: PluginSource,
+}
+
+pub(crate) struct NativeEntry {
+    pub info: PluginInfo,
+    #[cfg(feature = "tensor")]
+    pub module: Option<crate::native::host::NativeModuleFactory>,
+}
+
+pub(crate) static NATIVE: RwLock<Vec<NativeEntry>> = RwLock::new(Vec::new());
+
+/// Every registered plugin (compiled-in and native), sorted by kind then name.
+pub fn plugins() -> Vec<PluginInfo> {
+    let mut out: Vec<PluginInfo> = inventory::iter::<Registration>
+        .into_iter()
+        .map(|r| PluginInfo {
+            kind: r.kind,
+            name: r.name.to_string(),
+            description: r.description.to_string(),
+            config: (r.default_config)(),
+            source: PluginSource::Builtin,
+        })
+        .collect();
+    out.extend(
+        NATIVE
+            .read()
+            .expect("native registry lock")
+            .iter()
+            .map(|e| e.info.clone()),
+    );
+    out.sort_by(|a, b| (a.kind, &a.name).cmp(&(b.kind, &b.name)));
+    out
+}
+
+/// Names registered for `kind`, sorted.
+pub fn names(kind: PluginKind) -> Vec<String> {
+    let mut v: Vec<String> = inventory::iter::<Registration>
+        .into_iter()
+        .filter(|r| r.kind == kind)
+        .map(|r| r.name.to_string())
+        .chain(
+            NATIVE
+                .read()
+                .expect("native registry lock")
+                .iter()
+                .filter(|e| e.info.kind == kind)
+                .map(|e| e.info.name.clone()),
+        )
+        .collect();
+    v.sort();
+    v.dedup();
+    v
+}
+
+/// Whether `name` is a native plugin of `kind`.
+pub fn is_native(kind: PluginKind, name: &str) -> bool {
+    NATIVE
+        .read()
+        .expect("native registry lock")
+        .iter()
+        .any(|e| e.info.kind == kind && e.info.name == name)
+}
+
+/// The `type` of a config table; an error naming the field when it is missing.
+pub fn type_name(spec: &serde_json::Value) -> Result<&str> {
+    match spec.get("type") {
+        Some(serde_json::Value::String(s)) => Ok(s),
+        Some(other) => Err(MocError::invalid(format!(
+            "type: expected a string, got {other}"
+        ))),
+        None => Err(MocError::invalid("type: missing (every plugin config names its `type`)")),
+    }
+}
+
+/// Checks that `spec`'s `type` is registered for `kind`, then deserialises it into the
+/// kind's typetag config `Box<T>`. Errors name the field path and the valid choices.
+pub fn typed_config<T: ?Sized>(kind: PluginKind, spec: &serde_json::Value) -> Result<Box<T>>
+where
+    Box<T>: serde::de::DeserializeOwned,
+{
+    let name = type_name(spec)?;
+    let available = names(kind);
+    if !available.iter().any(|n| n == name) {
+        return Err(MocError::Unknown {
+            kind: kind.to_string(),
+            name: name.to_string(),
+            available,
+        });
+    }
+    serde_path_to_error::deserialize::<_, Box<T>>(spec.clone()).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner().to_string();
+        if path == "." || path.is_empty() {
+            MocError::invalid(format!("{kind} `{name}`: {inner}"))
+        } else {
+            MocError::invalid(format!("{kind} `{name}`: field `{path}`: {inner}"))
+        }
+    })
+}
+
+/// A config as its JSON, with `type` and every field (defaults filled) — the round trip of
+/// [`typed_config`].
+pub fn config_json<T: ?Sized + Serialize>(config: &T) -> Result<serde_json::Value> {
+    serde_json::to_value(config).map_err(|e| MocError::invalid(format!("config: {e}")))
+}

@@ -1,0 +1,99 @@
+//! Task-level curriculum teachers (the baselines' kind: GoalGAN, ALP-GMM, ...).
+
+use serde::{Deserialize, Serialize};
+
+use crate::env::{EnvSpec, TaskSpec};
+use crate::error::{MocError, Result};
+use crate::space::BoxSpace;
+
+/// Which part of a [`TaskSpec`] a teacher proposes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TaskTarget {
+    /// The goal (GoalGAN, ALP-GMM over goals, random goal).
+    #[default]
+    Goal,
+    /// The initial state (InitialGAN, random start).
+    InitialState,
+}
+
+impl TaskTarget {
+    /// The box of this target in `spec`; an error when the env has no such settable part.
+    pub fn space<'a>(&self, spec: &'a EnvSpec) -> Result<&'a BoxSpace> {
+        let (space, what) = match self {
+            Self::Goal => (&spec.goal, "goal"),
+            Self::InitialState => (&spec.initial_state, "initial state"),
+        };
+        space.as_ref().ok_or_else(|| {
+            MocError::invalid(format!("env `{}` has no settable {what}", spec.name))
+        })
+    }
+
+    /// A task that sets only this target to `x`.
+    pub fn task(&self, x: Vec<f32>) -> TaskSpec {
+        match self {
+            Self::Goal => TaskSpec::with_goal(x),
+            Self::InitialState => TaskSpec::with_initial_state(x),
+        }
+    }
+
+    /// This target's vector in `task`, if set.
+    pub fn get<'a>(&self, task: &'a TaskSpec) -> Option<&'a [f32]> {
+        match self {
+            Self::Goal => task.goal.as_deref(),
+            Self::InitialState => task.initial_state.as_deref(),
+        }
+    }
+}
+
+/// What a teacher learns from one finished episode.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeOutcome {
+    /// Sum of environment rewards over the episode.
+    pub episode_return: f32,
+    /// Fractional success at the last step.
+    pub fractional_success: f32,
+    /// Whether the episode ended solved.
+    pub success: bool,
+    /// Number of steps taken.
+    pub length: usize,
+    /// Final observation.
+    pub final_obs: Vec<f32>,
+    /// Achieved goal at the last step.
+    pub achieved_goal: Vec<f32>,
+}
+
+/// A task-level curriculum: proposes tasks and learns from their outcomes.
+///
+/// A teacher owns its seeded RNG, so the same seed gives the same proposal sequence, and its
+/// whole state (RNG included) round-trips through [`Teacher::save`] / [`Teacher::load`].
+pub trait Teacher: Send {
+    /// The next task to train on.
+    fn propose(&mut self) -> TaskSpec;
+
+    /// Learns from the outcome of an episode run on `task`.
+    fn observe(&mut self, task: &TaskSpec, outcome: &EpisodeOutcome);
+
+    /// The complete state, for checkpoints.
+    fn save(&self) -> Result<serde_json::Value>;
+
+    /// Restores a state written by [`Teacher::save`].
+    fn load(&mut self, state: serde_json::Value) -> Result<()>;
+}
+
+/// A builder of teachers: the `#[typetag::serde]` config a manifest names by `type`.
+#[typetag::serde(tag = "type")]
+pub trait TeacherConfig: Send + Sync + std::fmt::Debug {
+    /// Builds a teacher for `env`, seeded with `seed`.
+    fn build(&self, env: &EnvSpec, seed: u64) -> Result<Box<dyn Teacher>>;
+}
+
+/// Serialises a teacher state struct, mapping the error into [`MocError`].
+pub fn save_state<T: Serialize>(state: &T) -> Result<serde_json::Value> {
+    serde_json::to_value(state).map_err(|e| MocError::invalid(format!("teacher state: {e}")))
+}
+
+/// Deserialises a teacher state struct, mapping the error into [`MocError`].
+pub fn load_state<T: serde::de::DeserializeOwned>(state: serde_json::Value) -> Result<T> {
+    serde_json::from_value(state).map_err(|e| MocError::invalid(format!("teacher state: {e}")))
+}

@@ -1,0 +1,16 @@
+//! The moc host: assembles plugins into runs. Hyper-RNN and bilevel trainer, training loop,
+//! manifest runner, reports and the `moc` CLI. Nothing imports this crate but binaries and
+//! tests.
+
+pub mod bench;
+pub mod cli;
+pub mod envcmd;
+pub mod report;
+pub mod runner;
+pub mod train;
+
+/// Force-links the built-in plugin crates so their registrations exist in this binary.
+pub fn link_builtin_plugins() {
+    moc_plugins::link();
+    moc_envs::link();
+}

@@ -1,0 +1,1 @@
+//! MOC curriculum modules (initial-state, subgoal, reward-shaping, abstract-memory).

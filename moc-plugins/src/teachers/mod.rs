@@ -1,0 +1,1 @@
+//! Task-level teachers (ALP-GMM, GoalGAN, InitialGAN, random, fixed, ...).
