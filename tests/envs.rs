@@ -1,0 +1,1 @@
+//! Integration tests: envs (being written).

@@ -1,0 +1,1 @@
+//! Integration tests: moc (being written).
