@@ -1,1 +1,96 @@
 //! Task-level teachers (ALP-GMM, GoalGAN, InitialGAN, random, fixed, ...).
+//!
+//! Every teacher owns a seeded [`ChaCha8Rng`], proposes tasks inside the box of its
+//! [`TaskTarget`] and round-trips its whole state (RNG included) through `save` / `load`.
+
+use moc_api::{BoxSpace, EpisodeOutcome, MocError, Result};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+pub mod alp_gmm;
+pub mod fixed;
+// pub mod gan;
+pub mod gmm;
+// pub mod goal_gan;
+pub mod random;
+
+/// Which number of an [`EpisodeOutcome`] a reward-driven teacher (ALP-GMM) learns from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardSignal {
+    /// The episodic return (TeachMyAgent's choice), optionally rescaled by `reward_bounds`.
+    #[default]
+    EpisodeReturn,
+    /// Fractional success at the last step, in `[0, 1]`.
+    FractionalSuccess,
+    /// 1 when the episode ended solved, else 0.
+    Success,
+}
+
+impl RewardSignal {
+    /// The signal's value for `outcome`, rescaled to `[0, 1]` by `bounds` when given (values
+    /// outside the bounds are clipped, as TeachMyAgent's `env_reward_lb/ub` do).
+    pub fn value(&self, outcome: &EpisodeOutcome, bounds: Option<[f32; 2]>) -> f64 {
+        let r = match self {
+            Self::EpisodeReturn => outcome.episode_return,
+            Self::FractionalSuccess => outcome.fractional_success,
+            Self::Success => f32::from(u8::from(outcome.success)),
+        } as f64;
+        match bounds {
+            Some([lo, hi]) if hi > lo => ((r - lo as f64) / (hi - lo) as f64).clamp(0.0, 1.0),
+            _ => r,
+        }
+    }
+}
+
+/// The box a teacher samples from; an error unless every bound is finite.
+pub(crate) fn bounded_space(space: &BoxSpace, teacher: &str) -> Result<BoxSpace> {
+    if !space.is_bounded() {
+        return Err(MocError::invalid(format!(
+            "teacher `{teacher}`: the task box must be bounded, got low {:?} high {:?}",
+            space.low, space.high
+        )));
+    }
+    Ok(space.clone())
+}
+
+/// Maps a point of `[0, 1]^d` onto `space` and clips it inside (f32 rounding included).
+pub(crate) fn from_unit01(space: &BoxSpace, u: &[f64]) -> Vec<f32> {
+    let x: Vec<f32> = u
+        .iter()
+        .zip(space.low.iter().zip(&space.high))
+        .map(|(u, (l, h))| (*l as f64 + u.clamp(0.0, 1.0) * (*h as f64 - *l as f64)) as f32)
+        .collect();
+    space.clip(&x)
+}
+
+/// Maps a point of `space` to `[0, 1]^d` (degenerate dimensions map to 0).
+pub(crate) fn to_unit01(space: &BoxSpace, x: &[f32]) -> Vec<f64> {
+    x.iter()
+        .zip(space.low.iter().zip(&space.high))
+        .map(|(x, (l, h))| {
+            if h > l {
+                (*x as f64 - *l as f64) / (*h as f64 - *l as f64)
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
+/// A standard normal draw (Box-Muller), from the teacher's own RNG.
+pub(crate) fn std_normal(rng: &mut impl Rng) -> f64 {
+    let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1]
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// Checks that a probability-like config field lies in `[0, 1]`.
+pub(crate) fn check_unit(teacher: &str, field: &str, v: f64) -> Result<()> {
+    if !(0.0..=1.0).contains(&v) {
+        return Err(MocError::invalid(format!(
+            "teacher `{teacher}`: {field} = {v} must lie in [0, 1]"
+        )));
+    }
+    Ok(())
+}
