@@ -1,1 +1,3 @@
 //! Agents (PPO).
+
+pub mod ppo;
