@@ -108,6 +108,8 @@ pub enum ModuleEffect {
     Goal(Tensor<1>),
     /// An abstract memory write: erase `e` in `(0, 1)^M` and add `a` in `(-1, 1)^M`.
     MemoryWrite {
+        /// Memory rows `K` (the columns `M` are the vectors' length).
+        slots: usize,
         /// Erase vector `e`.
         erase: Tensor<1>,
         /// Add vector `a`.
@@ -235,8 +237,10 @@ pub struct OuterBatch {
     pub shaping: Tensor<1>,
     /// `log pi(a | s, c)` at collection time, `[B]`.
     pub old_log_probs: Tensor<1>,
-    /// Advantages from the agent's rollout (for PPO-style objectives), `[B]`.
+    /// GAE advantages of the rollout (for PPO-style objectives), `[B]`.
     pub advantages: Tensor<1>,
+    /// Returns `advantages + V_old` (for PPO-style objectives), `[B]`.
+    pub returns: Tensor<1>,
     /// Discount `gamma`.
     pub gamma: f32,
     /// Seed for the objective's action samples.

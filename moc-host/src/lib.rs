@@ -5,6 +5,8 @@
 pub mod bench;
 pub mod cli;
 pub mod envcmd;
+pub mod fsutil;
+pub mod moc;
 pub mod report;
 pub mod runner;
 pub mod train;

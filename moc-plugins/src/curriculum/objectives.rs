@@ -1,0 +1,117 @@
+//! Outer objectives of MOC (kind `objective`): what the Hyper-RNN's parameters `theta_h`
+//! minimise. Gradients reach `theta_h` through the curriculum tensors of the [`OuterBatch`]:
+//! the context `c = (c_goal, c_init, c_abs, ...)` fed to the critic and the shaping `F`.
+
+use moc_api::backend::Tensor;
+use moc_api::{Critic, ObjectiveConfig, OuterBatch, OuterObjective, Result};
+use serde::{Deserialize, Serialize};
+
+/// The paper's objective (Eq. 3):
+/// `J_outer = E[(Q(s, a, c) - y)^2]`,
+/// `y = r + F(s, s') + gamma * (1 - d) * (Q(s', a', c) - alpha * log pi(a' | s', c))`,
+/// `a' ~ pi(. | s', c)` (reparameterised). Nothing is detached: the target depends on the
+/// curricula too (through `F` and `c`), as the paper writes it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BellmanConfig {
+    /// Entropy weight `alpha` on `log pi(a' | s', c)` (default 1, as in the paper's equation).
+    pub entropy_weight: f32,
+}
+
+impl Default for BellmanConfig {
+    fn default() -> Self {
+        Self {
+            entropy_weight: 1.0,
+        }
+    }
+}
+
+struct Bellman {
+    alpha: f32,
+}
+
+impl OuterObjective for Bellman {
+    fn loss(&self, b: &OuterBatch, critic: &dyn Critic) -> Result<Tensor<1>> {
+        let q = critic.q_value(b.obs.clone(), b.actions.clone(), b.context.clone());
+        let (a_next, logp_next) =
+            critic.sample_action(b.next_obs.clone(), b.context.clone(), b.seed);
+        let q_next = critic.q_value(b.next_obs.clone(), a_next, b.context.clone());
+        let soft_next = q_next - logp_next * self.alpha;
+        let y = b.rewards.clone() + b.shaping.clone() + soft_next * b.not_done.clone() * b.gamma;
+        let td = q - y;
+        Ok((td.clone() * td).mean())
+    }
+}
+
+#[typetag::serde(name = "bellman")]
+impl ObjectiveConfig for BellmanConfig {
+    fn build(&self) -> Result<Box<dyn OuterObjective>> {
+        Ok(Box::new(Bellman {
+            alpha: self.entropy_weight,
+        }))
+    }
+}
+
+moc_api::register_plugin!(
+    Objective,
+    "bellman",
+    BellmanConfig,
+    "the paper's outer objective: soft Bellman error of Q(s,a,c) with shaping F in the target"
+);
+
+/// The public code's variant: the PPO loss with the curricula fed to the policy and value
+/// head, `L = -min(rho A, clip(rho, 1 +- eps) A) + vf_coef (V(s, c) - R)^2`,
+/// `rho = pi(a | s, c) / pi_old(a | s, c_old)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoLossConfig {
+    /// Clip range `eps` (default 0.2).
+    pub clip_range: f32,
+    /// Weight of the value term (default 0.5).
+    pub vf_coef: f32,
+}
+
+impl Default for PpoLossConfig {
+    fn default() -> Self {
+        Self {
+            clip_range: 0.2,
+            vf_coef: 0.5,
+        }
+    }
+}
+
+struct PpoLoss {
+    clip: f32,
+    vf_coef: f32,
+}
+
+impl OuterObjective for PpoLoss {
+    fn loss(&self, b: &OuterBatch, critic: &dyn Critic) -> Result<Tensor<1>> {
+        let logp = critic.log_prob(b.obs.clone(), b.context.clone(), b.actions.clone());
+        let ratio = (logp - b.old_log_probs.clone()).exp();
+        let adv = b.advantages.clone();
+        let unclipped = ratio.clone() * adv.clone();
+        let clipped = ratio.clamp(1.0 - self.clip, 1.0 + self.clip) * adv;
+        let policy = unclipped.min_pair(clipped).mean().neg();
+        let v = critic.value(b.obs.clone(), b.context.clone());
+        let dv = v - b.returns.clone();
+        Ok(policy + (dv.clone() * dv).mean() * self.vf_coef)
+    }
+}
+
+#[typetag::serde(name = "ppo-loss")]
+impl ObjectiveConfig for PpoLossConfig {
+    fn build(&self) -> Result<Box<dyn OuterObjective>> {
+        Ok(Box::new(PpoLoss {
+            clip: self.clip_range,
+            vf_coef: self.vf_coef,
+        }))
+    }
+}
+
+moc_api::register_plugin!(
+    Objective,
+    "ppo-loss",
+    PpoLossConfig,
+    "the public code's outer objective: PPO loss with the curricula fed to the policy and value"
+);
