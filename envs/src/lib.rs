@@ -2,6 +2,8 @@
 //! this crate with `use moc_envs as _;`.
 
 pub mod classic;
+pub mod point_maze;
+pub mod trifinger;
 
 /// Call from a binary or test to make sure this crate (and its registrations) is linked.
 pub fn link() {}
