@@ -1,11 +1,503 @@
-//! `moc report` (in progress).
+//! `moc report`: merges run directories (also shards from several machines) into
+//! `DIR/report.md` with summary tables, Welch tests against the reference method, the failed
+//! runs and plots (learning curves, state-visitation heat maps, generated subgoals). The
+//! output depends only on the runs' metrics and snapshots (never on wall times or paths), so
+//! the same runs give the same report however they were sharded.
+
+pub mod plots;
+pub mod stats;
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use moc_api::EnvSpec;
+
+use crate::runner::manifest::{Expanded, RunPlan};
+use crate::runner::{Status, VisitLine};
 
 /// `moc report`.
 pub fn cli_report(args: &crate::cli::ReportArgs) -> anyhow::Result<()> {
-    write_report(&args.dir, &args.merge)
+    write_report(&args.dir, &args.merge)?;
+    eprintln!("moc: report: {}", args.dir.join("report.md").display());
+    Ok(())
 }
 
-/// Writes `dir/report.md` from the runs of `dir` and `merge`.
-pub fn write_report(_dir: &std::path::Path, _merge: &[std::path::PathBuf]) -> anyhow::Result<()> {
-    Ok(())
+/// One evaluation row of `metrics.csv`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Row {
+    /// Env steps.
+    pub env_steps: u64,
+    /// Mean episode return.
+    pub mean_episode_reward: f64,
+    /// Mean final fractional success.
+    pub fractional_success: f64,
+    /// Fraction of solved episodes.
+    pub success_rate: f64,
+}
+
+/// A run as read back from its directory.
+#[derive(Clone, Debug)]
+pub struct RunData {
+    /// The plan.
+    pub plan: RunPlan,
+    /// `done`, `failed`, `running` or `missing`.
+    pub state: String,
+    /// Diagnostic of a failed run.
+    pub diagnostic: Option<String>,
+    /// Evaluations.
+    pub rows: Vec<Row>,
+    /// Sampled snapshots.
+    pub visits: Vec<VisitLine>,
+    /// The env's spec, if written.
+    pub env: Option<EnvSpec>,
+}
+
+/// Per-seed summary numbers of a finished run.
+#[derive(Clone, Copy, Debug)]
+pub struct Finals {
+    /// Fractional success at the last evaluation.
+    pub fractional_success: f64,
+    /// Success rate at the last evaluation.
+    pub success_rate: f64,
+    /// Mean episode reward at the last evaluation.
+    pub reward: f64,
+    /// Normalised area under the fractional-success curve.
+    pub auc: f64,
+}
+
+/// Area under the fractional-success curve (trapezoids over env steps, from the first to the
+/// last evaluation) divided by its width: a mean success over training in `[0, 1]`.
+pub fn auc(rows: &[Row]) -> f64 {
+    match rows {
+        [] => f64::NAN,
+        [only] => only.fractional_success,
+        _ => {
+            let mut area = 0.0;
+            for w in rows.windows(2) {
+                let dx = w[1].env_steps as f64 - w[0].env_steps as f64;
+                area += dx * 0.5 * (w[0].fractional_success + w[1].fractional_success);
+            }
+            let width = rows[rows.len() - 1].env_steps as f64 - rows[0].env_steps as f64;
+            if width > 0.0 {
+                area / width
+            } else {
+                rows[0].fractional_success
+            }
+        }
+    }
+}
+
+impl RunData {
+    /// The summary numbers, if the run is done and has evaluations.
+    pub fn finals(&self) -> Option<Finals> {
+        if self.state != "done" {
+            return None;
+        }
+        let last = self.rows.last()?;
+        Some(Finals {
+            fractional_success: last.fractional_success,
+            success_rate: last.success_rate,
+            reward: last.mean_episode_reward,
+            auc: auc(&self.rows),
+        })
+    }
+}
+
+fn parse_metrics(text: &str) -> Vec<Row> {
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.len() < 4 {
+                return None;
+            }
+            Some(Row {
+                env_steps: f[0].parse().ok()?,
+                mean_episode_reward: f[1].parse().ok()?,
+                fractional_success: f[2].parse().ok()?,
+                success_rate: f[3].parse().ok()?,
+            })
+        })
+        .collect()
+}
+
+fn read_run(dir: &Path) -> anyhow::Result<RunData> {
+    let plan: RunPlan = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("run.json"))
+            .with_context(|| format!("{}: cannot read run.json", dir.display()))?,
+    )
+    .with_context(|| format!("{}: bad run.json", dir.display()))?;
+    let status: Option<Status> = std::fs::read_to_string(dir.join("status.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let rows = std::fs::read_to_string(dir.join("metrics.csv"))
+        .map(|t| parse_metrics(&t))
+        .unwrap_or_default();
+    let visits = std::fs::read_to_string(dir.join("visits.jsonl"))
+        .map(|t| {
+            t.lines()
+                .filter_map(|l| serde_json::from_str(l).ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    let env = std::fs::read_to_string(dir.join("env.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    Ok(RunData {
+        plan,
+        state: status
+            .as_ref()
+            .map(|s| s.state.clone())
+            .unwrap_or_else(|| "missing".into()),
+        diagnostic: status.and_then(|s| s.diagnostic),
+        rows,
+        visits,
+        env,
+    })
+}
+
+/// Everything a report is made from.
+pub struct Merged {
+    /// The sweep (from the first directory that has one).
+    pub sweep: Expanded,
+    /// Runs by id (every run of the sweep; the ones no directory holds are `missing`).
+    pub runs: BTreeMap<String, RunData>,
+}
+
+/// Reads and merges the runs of `dirs` (the same sweep, e.g. its shards).
+pub fn merge_dirs(dirs: &[PathBuf]) -> anyhow::Result<Merged> {
+    let mut sweep: Option<Expanded> = None;
+    let mut runs: BTreeMap<String, RunData> = BTreeMap::new();
+    for dir in dirs {
+        let path = dir.join("sweep.json");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("{}: not a run directory (no sweep.json)", dir.display()))?;
+        let this: Expanded = serde_json::from_str(&text)
+            .with_context(|| format!("{}: bad sweep.json", path.display()))?;
+        match &sweep {
+            None => sweep = Some(this),
+            Some(s) if s.name != this.name || s.runs.len() != this.runs.len() => {
+                anyhow::bail!(
+                    "{}: holds sweep `{}` ({} runs), not `{}` ({} runs) like {}",
+                    dir.display(),
+                    this.name,
+                    this.runs.len(),
+                    s.name,
+                    s.runs.len(),
+                    dirs[0].display()
+                );
+            }
+            Some(_) => {}
+        }
+        let runs_dir = dir.join("runs");
+        let Ok(entries) = std::fs::read_dir(&runs_dir) else {
+            continue;
+        };
+        let mut names: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir())
+            .collect();
+        names.sort();
+        for run_dir in names {
+            if !run_dir.join("run.json").exists() {
+                continue;
+            }
+            let data = read_run(&run_dir)?;
+            let rank = |s: &str| match s {
+                "done" => 3,
+                "failed" => 2,
+                "running" => 1,
+                _ => 0,
+            };
+            let keep_old = runs
+                .get(&data.plan.id)
+                .is_some_and(|old| rank(&old.state) >= rank(&data.state));
+            if !keep_old {
+                runs.insert(data.plan.id.clone(), data);
+            }
+        }
+    }
+    let sweep = sweep.ok_or_else(|| anyhow::anyhow!("no run directory given"))?;
+    for plan in &sweep.runs {
+        runs.entry(plan.id.clone()).or_insert_with(|| RunData {
+            plan: plan.clone(),
+            state: "missing".into(),
+            diagnostic: None,
+            rows: vec![],
+            visits: vec![],
+            env: None,
+        });
+    }
+    Ok(Merged { sweep, runs })
+}
+
+fn fmt_stat(x: &[f64]) -> String {
+    if x.is_empty() {
+        return "n/a".into();
+    }
+    let m = stats::mean(x);
+    if x.len() < 2 {
+        return format!("{m:.4}");
+    }
+    let (s, h) = (stats::std(x), stats::ci95_half(x));
+    format!("{m:.4} ± {s:.4} [{:.4}, {:.4}]", m - h, m + h)
+}
+
+fn fmt_num(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:.4}")
+    } else {
+        format!("{x}")
+    }
+}
+
+/// The metrics of the summary table: name and accessor.
+const METRICS: [(&str, fn(&Finals) -> f64); 4] = [
+    ("final fractional success", |f| f.fractional_success),
+    ("success rate", |f| f.success_rate),
+    ("mean episode reward", |f| f.reward),
+    ("AUC", |f| f.auc),
+];
+
+/// Writes `dir/report.md` (and `dir/plots/`) from the runs of `dir` and `merge`.
+pub fn write_report(dir: &Path, merge: &[PathBuf]) -> anyhow::Result<()> {
+    let mut dirs = vec![dir.to_path_buf()];
+    dirs.extend(merge.iter().cloned());
+    let merged = merge_dirs(&dirs)?;
+    let md = render(&merged, dir)?;
+    crate::runner::store::write_atomic(&dir.join("report.md"), md.as_bytes())
+}
+
+/// Renders the report (writing the plots under `dir/plots`) and returns the markdown.
+pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
+    let sweep = &merged.sweep;
+    let plot_dir = dir.join("plots");
+    std::fs::create_dir_all(&plot_dir)
+        .with_context(|| format!("{}: cannot create", plot_dir.display()))?;
+    let count = |s: &str| merged.runs.values().filter(|r| r.state == s).count();
+    let mut md = String::new();
+    let _ = writeln!(md, "# Report: {}\n", sweep.name);
+    let _ = writeln!(
+        md,
+        "{} runs: {} done, {} failed, {} unfinished. Budget: {} env steps per run.\n",
+        merged.runs.len(),
+        count("done"),
+        count("failed"),
+        merged.runs.len() - count("done") - count("failed"),
+        sweep.budget
+    );
+    let _ = writeln!(
+        md,
+        "Numbers are over seeds, from each finished run's last evaluation: mean ± standard \
+         deviation [95% confidence interval of the mean, Student t]. AUC is the area under the \
+         fractional-success curve divided by its width (mean success over training).\n"
+    );
+    let mut plot_errors = Vec::new();
+    for task in &sweep.tasks {
+        let _ = writeln!(md, "## Task `{task}`\n");
+        let by_method: Vec<(&String, Vec<&RunData>)> = sweep
+            .methods
+            .iter()
+            .map(|m| {
+                let mut runs: Vec<&RunData> = merged
+                    .runs
+                    .values()
+                    .filter(|r| &r.plan.task == task && &r.plan.method == m)
+                    .collect();
+                runs.sort_by_key(|r| r.plan.seed);
+                (m, runs)
+            })
+            .collect();
+        let _ = writeln!(
+            md,
+            "| method | seeds done | {} |",
+            METRICS.map(|m| m.0).join(" | ")
+        );
+        let _ = writeln!(md, "|---|---|{}", "---|".repeat(METRICS.len()));
+        let finals_of =
+            |runs: &[&RunData]| -> Vec<Finals> { runs.iter().filter_map(|r| r.finals()).collect() };
+        for (m, runs) in &by_method {
+            let f = finals_of(runs);
+            let cells: Vec<String> = METRICS
+                .iter()
+                .map(|(_, get)| fmt_stat(&f.iter().map(get).collect::<Vec<_>>()))
+                .collect();
+            let _ = writeln!(
+                md,
+                "| {m} | {}/{} | {} |",
+                f.len(),
+                runs.len(),
+                cells.join(" | ")
+            );
+        }
+        let points: Vec<String> = by_method
+            .iter()
+            .filter_map(|(m, runs)| {
+                let p = &runs.first()?.plan.point;
+                (!p.is_empty()).then(|| {
+                    let kv: Vec<String> = p.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+                    format!("- `{m}`: {}", kv.join(", "))
+                })
+            })
+            .collect();
+        if !points.is_empty() {
+            let _ = writeln!(md, "\nSweep points:\n\n{}", points.join("\n"));
+        }
+        md.push('\n');
+        if let Some(reference) = &sweep.reference {
+            let ref_runs = by_method
+                .iter()
+                .find(|(m, _)| *m == reference)
+                .map(|(_, r)| finals_of(r))
+                .unwrap_or_default();
+            let _ = writeln!(md, "### Welch t-test against `{reference}`\n");
+            let _ = writeln!(md, "| method | metric | difference | t | df | p |");
+            let _ = writeln!(md, "|---|---|---|---|---|---|");
+            for (m, runs) in &by_method {
+                if *m == reference {
+                    continue;
+                }
+                let f = finals_of(runs);
+                for (name, get) in METRICS {
+                    let a: Vec<f64> = f.iter().map(get).collect();
+                    let b: Vec<f64> = ref_runs.iter().map(get).collect();
+                    match stats::welch(&a, &b) {
+                        Some(w) => {
+                            let _ = writeln!(
+                                md,
+                                "| {m} | {name} | {} | {} | {} | {} |",
+                                fmt_num(w.difference),
+                                fmt_num(w.t),
+                                fmt_num(w.df),
+                                fmt_num(w.p)
+                            );
+                        }
+                        None => {
+                            let _ = writeln!(
+                                md,
+                                "| {m} | {name} | n/a (need 2+ finished seeds each) | | | |"
+                            );
+                        }
+                    }
+                }
+            }
+            md.push('\n');
+        }
+        // Plots.
+        let stem = crate::runner::manifest::sanitize(task);
+        let layout = by_method
+            .iter()
+            .flat_map(|(_, r)| r.iter())
+            .find_map(|r| r.env.as_ref().and_then(|e| e.layout.clone()));
+        let curves: Vec<(String, Vec<Vec<Row>>)> = by_method
+            .iter()
+            .map(|(m, runs)| {
+                (
+                    m.to_string(),
+                    runs.iter()
+                        .filter(|r| r.state == "done")
+                        .map(|r| r.rows.clone())
+                        .collect(),
+                )
+            })
+            .collect();
+        let name = format!("{stem}-curves");
+        match plots::curves(&plot_dir, &name, task, &curves) {
+            Ok(()) => {
+                let _ = writeln!(
+                    md,
+                    "### Learning curves\n\n![learning curves of {task}](plots/{name}.svg)\n\n[PNG](plots/{name}.png)\n"
+                );
+            }
+            Err(e) => plot_errors.push(format!("{name}: {e}")),
+        }
+        if let Some(layout) = &layout {
+            let mut heat = String::new();
+            let mut goals = String::new();
+            for (m, runs) in &by_method {
+                let visits: Vec<&VisitLine> = runs.iter().flat_map(|r| r.visits.iter()).collect();
+                if visits.is_empty() {
+                    continue;
+                }
+                let mstem = crate::runner::manifest::sanitize(m);
+                let name = format!("{stem}-{mstem}-visits");
+                match plots::heatmap(&plot_dir, &name, &format!("{task}: {m}"), layout, &visits) {
+                    Ok(()) => {
+                        let _ = writeln!(
+                            heat,
+                            "![state visits of {m}](plots/{name}.svg) [PNG](plots/{name}.png)\n"
+                        );
+                    }
+                    Err(e) => plot_errors.push(format!("{name}: {e}")),
+                }
+                if visits
+                    .iter()
+                    .any(|v| v.goal.as_ref().is_some_and(|g| g.len() >= 2))
+                {
+                    let name = format!("{stem}-{mstem}-subgoals");
+                    match plots::subgoals(
+                        &plot_dir,
+                        &name,
+                        &format!("{task}: {m}"),
+                        layout,
+                        &visits,
+                    ) {
+                        Ok(()) => {
+                            let _ = writeln!(
+                                goals,
+                                "![subgoals of {m}](plots/{name}.svg) [PNG](plots/{name}.png)\n"
+                            );
+                        }
+                        Err(e) => plot_errors.push(format!("{name}: {e}")),
+                    }
+                }
+            }
+            if !heat.is_empty() {
+                let _ = writeln!(
+                    md,
+                    "### State visitation (top-down, end of episode; early vs late third of training)\n\n{heat}"
+                );
+            }
+            if !goals.is_empty() {
+                let _ = writeln!(
+                    md,
+                    "### Generated subgoals over training (colour: early = dark, late = bright)\n\n{goals}"
+                );
+            }
+        }
+    }
+    let failed: Vec<&RunData> = merged
+        .runs
+        .values()
+        .filter(|r| r.state == "failed")
+        .collect();
+    if !failed.is_empty() {
+        let _ = writeln!(md, "## Failed runs\n\n| run | diagnostic |\n|---|---|");
+        for r in failed {
+            let d = r.diagnostic.clone().unwrap_or_default().replace('|', "\\|");
+            let _ = writeln!(md, "| {} | {d} |", r.plan.id);
+        }
+        md.push('\n');
+    }
+    let unfinished: Vec<&RunData> = merged
+        .runs
+        .values()
+        .filter(|r| r.state != "failed" && r.state != "done")
+        .collect();
+    if !unfinished.is_empty() {
+        let _ = writeln!(md, "## Unfinished runs\n");
+        for r in unfinished {
+            let _ = writeln!(md, "- {} ({})", r.plan.id, r.state);
+        }
+        md.push('\n');
+    }
+    if !plot_errors.is_empty() {
+        let _ = writeln!(md, "## Plot errors\n");
+        for e in plot_errors {
+            let _ = writeln!(md, "- {}", e.replace('\n', " "));
+        }
+    }
+    Ok(md)
 }
