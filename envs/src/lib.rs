@@ -5,5 +5,8 @@ pub mod classic;
 pub mod point_maze;
 pub mod trifinger;
 
+/// Re-exported so that callers (and tests) use the same glam types as the TriFinger API.
+pub use rapier3d;
+
 /// Call from a binary or test to make sure this crate (and its registrations) is linked.
 pub fn link() {}
