@@ -222,3 +222,73 @@ fn aic_picks_three_components_on_three_separated_gaussians() {
     println!("AIC by k: {scores:?}");
     assert_eq!(best.k(), 3, "AIC scores {scores:?}");
 }
+
+/// Success probability of a goal: a smooth bump `exp(-|u|^2 / (2 * 0.4^2))` of the goal mapped
+/// to `[-1, 1]^2`; its band [0.25, 0.75] is an annulus covering ~28% of the box.
+fn success_prob(space: &BoxSpace, x: &[f32]) -> f64 {
+    let u = space.to_unit(x);
+    let r2: f32 = u.iter().map(|v| v * v).sum();
+    (-(r2 as f64) / (2.0 * 0.4 * 0.4)).exp()
+}
+
+/// Trains a GAN teacher on the synthetic success map until `updates` GAN updates are done;
+/// returns the share of its next 1000 proposals whose success probability is in [0.25, 0.75],
+/// and the uniform share.
+fn gan_band_share(spec: serde_json::Value, updates: usize) -> (f64, f64) {
+    let e = env();
+    let space = e.goal.clone().unwrap();
+    let config = config(spec.clone());
+    let mut teacher = config.build(&e, 21).unwrap();
+    let settings: serde_json::Value = serde_json::to_value(&config).unwrap();
+    let per_update = settings["update_size"].as_u64().unwrap() as usize
+        * settings["n_rollouts"].as_u64().unwrap() as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(22);
+    let start = std::time::Instant::now();
+    for _ in 0..updates * per_update {
+        let task = teacher.propose();
+        let x = part(&task, TaskTarget::Goal);
+        let success = rng.random::<f64>() < success_prob(&space, &x);
+        teacher.observe(
+            &task,
+            &EpisodeOutcome {
+                success,
+                ..Default::default()
+            },
+        );
+    }
+    let in_band = |x: &[f32]| (0.25..=0.75).contains(&success_prob(&space, x));
+    let n = 1000;
+    let share = (0..n)
+        .filter(|_| in_band(&part(&teacher.propose(), TaskTarget::Goal)))
+        .count() as f64
+        / n as f64;
+    let uniform = (0..n).filter(|_| in_band(&space.sample(&mut rng))).count() as f64 / n as f64;
+    println!(
+        "{spec}: {updates} updates in {:.1} s: {:.1}% of proposals with success prob in [0.25, 0.75] (uniform: {:.1}%)",
+        start.elapsed().as_secs_f64(),
+        100.0 * share,
+        100.0 * uniform
+    );
+    (share, uniform)
+}
+
+/// CI-sized: default nets, batch and update size, fewer iterations per update.
+#[test]
+fn goal_gan_generates_goals_of_intermediate_difficulty() {
+    let (share, uniform) = gan_band_share(json!({"type": "goal-gan", "n_iterations": 100}), 10);
+    assert!(
+        share >= 0.5 && share > uniform,
+        "goal-gan share {share} (uniform {uniform})"
+    );
+}
+
+/// The full TeachMyAgent defaults (250 iterations per update of 100 goals x 2 rollouts).
+#[test]
+#[ignore = "full defaults: about a minute; run with --ignored"]
+fn goal_gan_full_defaults_generate_goals_of_intermediate_difficulty() {
+    let (share, uniform) = gan_band_share(json!({"type": "goal-gan"}), 20);
+    assert!(
+        share >= 0.5 && share > uniform,
+        "goal-gan share {share} (uniform {uniform})"
+    );
+}

@@ -9,9 +9,9 @@ use serde::{Deserialize, Serialize};
 
 pub mod alp_gmm;
 pub mod fixed;
-// pub mod gan;
+pub mod gan;
 pub mod gmm;
-// pub mod goal_gan;
+pub mod goal_gan;
 pub mod random;
 
 /// Which number of an [`EpisodeOutcome`] a reward-driven teacher (ALP-GMM) learns from.
