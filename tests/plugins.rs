@@ -81,7 +81,8 @@ fn compiled_in_plugin_is_found_and_its_config_round_trips_with_defaults() {
 
     // Back to TOML and in again: the same config.
     let text = toml::to_string(&json).unwrap();
-    let again = typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &toml_to_json(&text)).unwrap();
+    let again =
+        typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &toml_to_json(&text)).unwrap();
     assert_eq!(moc_api::registry::config_json(&*again).unwrap(), json);
 
     // And it builds a working teacher.
@@ -108,7 +109,10 @@ fn unknown_type_and_bad_field_errors_list_the_valid_choices() {
     )
     .unwrap_err()
     .to_string();
-    assert!(err.contains("unknown field `repeat`") && err.contains("repeats"), "{err}");
+    assert!(
+        err.contains("unknown field `repeat`") && err.contains("repeats"),
+        "{err}"
+    );
 
     let err = typed_config::<dyn TeacherConfig>(
         PluginKind::Teacher,
@@ -125,7 +129,9 @@ fn moc(args: &[&str], envs: &[(&str, &str)]) -> (i32, String, String) {
     for (k, v) in envs {
         cmd.env(k, v);
     }
-    let out = cmd.output().expect("moc binary runs (build with cargo test --workspace)");
+    let out = cmd
+        .output()
+        .expect("moc binary runs (build with cargo test --workspace)");
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -136,7 +142,11 @@ fn moc(args: &[&str], envs: &[(&str, &str)]) -> (i32, String, String) {
 #[test]
 fn hello_curriculum_loads_and_is_listed_as_curriculum_module() {
     let lib = plugin_lib("hello-curriculum");
-    assert!(lib.exists(), "{} is built by cargo test --workspace", lib.display());
+    assert!(
+        lib.exists(),
+        "{} is built by cargo test --workspace",
+        lib.display()
+    );
     let lib = lib.to_string_lossy().into_owned();
     let (code, stdout, stderr) = moc(&["--plugin", &lib, "plugins", "--json"], &[]);
     assert_eq!(code, 0, "{stderr}");
@@ -150,7 +160,10 @@ fn hello_curriculum_loads_and_is_listed_as_curriculum_module() {
     // The plain listing shows it too, one line per plugin.
     let (code, stdout, _) = moc(&["--plugin", &lib, "plugins"], &[]);
     assert_eq!(code, 0);
-    let line = stdout.lines().find(|l| l.contains("hello-curriculum")).unwrap();
+    let line = stdout
+        .lines()
+        .find(|l| l.contains("hello-curriculum"))
+        .unwrap();
     assert!(line.starts_with("curriculum-module"), "{line}");
 }
 
@@ -182,8 +195,16 @@ fn native_plugin_failures_exit_2_with_one_line_naming_path_and_cause() {
     let faulty = plugin_lib("faulty-plugin").to_string_lossy().into_owned();
     let cases: Vec<(String, Vec<(&str, &str)>, &str)> = vec![
         ("/no/such/plugin.so".into(), vec![], "no such file"),
-        (faulty.clone(), vec![("MOC_FAULTY_MODE", "abi")], "ABI version 42"),
-        (faulty.clone(), vec![("MOC_FAULTY_MODE", "panic")], "panicked"),
+        (
+            faulty.clone(),
+            vec![("MOC_FAULTY_MODE", "abi")],
+            "ABI version 42",
+        ),
+        (
+            faulty.clone(),
+            vec![("MOC_FAULTY_MODE", "panic")],
+            "panicked",
+        ),
     ];
     for (path, envs, cause) in cases {
         let (code, stdout, stderr) = moc(&["--plugin", &path, "plugins"], &envs);
@@ -191,7 +212,10 @@ fn native_plugin_failures_exit_2_with_one_line_naming_path_and_cause() {
         assert!(stdout.is_empty(), "nothing listed on failure");
         let lines: Vec<&str> = stderr.lines().collect();
         assert_eq!(lines.len(), 1, "one line: {stderr}");
-        assert!(lines[0].contains(&path) && lines[0].contains(cause), "{stderr}");
+        assert!(
+            lines[0].contains(&path) && lines[0].contains(cause),
+            "{stderr}"
+        );
     }
 }
 
@@ -208,5 +232,8 @@ fn library_without_entry_symbol_is_rejected() {
     };
     let (code, _, stderr) = moc(&["--plugin", lib, "plugins"], &[]);
     assert_eq!(code, 2);
-    assert!(stderr.contains("no `moc_plugin_abi_version` symbol"), "{stderr}");
+    assert!(
+        stderr.contains("no `moc_plugin_abi_version` symbol"),
+        "{stderr}"
+    );
 }

@@ -658,8 +658,19 @@ impl MocCurriculum {
         let pick = |v: &[f32]| indices.iter().map(|&i| v[i]).collect::<Vec<f32>>();
         // The rollout's rewards include the shaping added during the inner loop; the target
         // adds the (differentiable) shaping back, so use the env reward here.
-        let total = tensor1(pick(&rollout.rewards), dev);
-        let rewards = total - shaping.clone().detach();
+        // Subtract exactly what was added: the shaping of the curricula the inner loop ran
+        // under (a constant here, unlike the differentiable `shaping` above).
+        let mut env_rewards = Vec::with_capacity(b);
+        for &i in indices {
+            let e = i % rollout.n_envs;
+            let added = self.shaping_value(
+                e,
+                &rollout.obs[i * od..(i + 1) * od],
+                &rollout.next_obs[i * od..(i + 1) * od],
+            )?;
+            env_rewards.push(rollout.rewards[i] - added);
+        }
+        let rewards = tensor1(env_rewards, dev);
         let not_done = tensor1(
             indices
                 .iter()
