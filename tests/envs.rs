@@ -412,13 +412,20 @@ fn scripted_push_moves_cube_halfway() {
             } else if t < 30 {
                 behind
             } else {
-                behind + dir * 0.025
+                // Push hard while the goal is ahead, ease off near it so the cube stops there.
+                behind + dir * ((g - p).dot(dir) + 0.01).clamp(0.0, 0.06)
             };
             if let Some(j) = sim::inverse_kinematics(f, target) {
                 q[3 * f..3 * f + 3].copy_from_slice(&j);
             }
             let a = env.action_for(&q);
             env.step(&a);
+            if std::env::var("PUSH_DEBUG").is_ok() && t % 20 == 0 {
+                eprintln!(
+                    "trial {trial} t {t} f {f} tip {:?} target {target:?} block {p:?}",
+                    env.fingertips()[f]
+                );
+            }
         }
         let d = env.block_pose(0).0.distance(g);
         report.push(d);
