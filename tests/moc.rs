@@ -31,7 +31,7 @@ impl CurriculumModule for Tempo {
     }
     fn effect(&self, _env: &EnvSpec, y: Tensor<2>) -> moc_api::Result<ModuleEffect> {
         Ok(ModuleEffect::Context(
-            y.slice([0..1]).squeeze_dim::<1>(0).tanh(),
+            y.slice(0..1).squeeze_dim::<1>(0).tanh(),
         ))
     }
 }

@@ -290,7 +290,7 @@ impl CurriculumModule for NativeModuleInstance {
     fn effect(&self, env: &EnvSpec, y: Tensor<2>) -> Result<ModuleEffect> {
         let s = self.declared(env)?;
         let y = squash(y, s.squash);
-        let row = |y: Tensor<2>| y.slice([0..1]).squeeze_dim::<1>(0);
+        let row = |y: Tensor<2>| y.slice(0..1).squeeze_dim::<1>(0);
         Ok(match s.effect {
             NativeEffect::Context => ModuleEffect::Context(row(y)),
             NativeEffect::Goal => {

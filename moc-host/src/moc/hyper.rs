@@ -45,6 +45,21 @@ impl HyperState {
     }
 }
 
+/// Sizes of a [`HyperRnn`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HyperSizes {
+    /// Input size (observation + one-hot).
+    pub input: usize,
+    /// Hyper cell hidden size.
+    pub hyper_hidden: usize,
+    /// Main cell hidden size (the size of `z`).
+    pub hidden: usize,
+    /// Size of the weight-scaling embeddings.
+    pub embedding: usize,
+    /// Scale of the initial head weights.
+    pub head_scale: f32,
+}
+
 /// The HyperLSTM with one output head per curriculum module.
 #[derive(Module, Debug)]
 pub struct HyperRnn {
@@ -81,14 +96,17 @@ impl HyperRnn {
     /// Base-RNNs start small (their tanh units unsaturated).
     pub fn new(
         rng: &mut impl Rng,
-        input: usize,
-        hyper_hidden: usize,
-        hidden: usize,
-        embedding: usize,
+        sizes: HyperSizes,
         param_counts: &[usize],
-        head_scale: f32,
         device: &Device,
     ) -> Self {
+        let HyperSizes {
+            input,
+            hyper_hidden,
+            hidden,
+            embedding,
+            head_scale,
+        } = sizes;
         let (hh, h, e) = (hyper_hidden, hidden, embedding);
         let head_bound = head_scale / (h as f32).sqrt();
         Self {

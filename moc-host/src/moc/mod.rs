@@ -34,7 +34,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use hyper::{HyperRnn, HyperState, IndependentParams};
+use hyper::{HyperRnn, HyperSizes, HyperState, IndependentParams};
 
 /// Config of the `moc` curriculum.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -303,12 +303,14 @@ impl MocCurriculum {
         let generator = if config.hyper_rnn {
             Generator::Hyper(HyperRnn::new(
                 &mut rng,
-                obs_dim + n_mod,
-                config.hyper_hidden,
-                config.hidden,
-                config.embedding,
+                HyperSizes {
+                    input: obs_dim + n_mod,
+                    hyper_hidden: config.hyper_hidden,
+                    hidden: config.hidden,
+                    embedding: config.embedding,
+                    head_scale: config.head_scale,
+                },
                 &counts,
-                config.head_scale,
                 &device,
             ))
         } else {
