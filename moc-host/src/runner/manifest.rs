@@ -461,8 +461,7 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
     for (i, t) in task_list.iter().enumerate() {
         let path = format!("tasks[{i}]");
         let env = plugin_table(&ctx, &path, t)?;
-        typed_config::<dyn EnvConfig>(PluginKind::Env, &env)
-            .map_err(|e| ctx.plugin_err(&path, e))?;
+        check_plugin(&ctx, &path, PluginKind::Env, &env)?;
         let ty = env["type"].as_str().unwrap_or_default().to_string();
         tasks.push(Task { label: ty, env });
     }
@@ -481,8 +480,7 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
     }
 
     let agent = plugin_table(&ctx, "agent", need("agent")?)?;
-    typed_config::<dyn AgentConfig>(PluginKind::Agent, &agent)
-        .map_err(|e| ctx.plugin_err("agent", e))?;
+    check_plugin(&ctx, "agent", PluginKind::Agent, &agent)?;
 
     // Methods.
     let method_list = ctx.array("methods", need("methods")?)?;
@@ -836,17 +834,71 @@ fn check_method(
     configs: &(Value, Option<Value>, Option<Value>),
 ) -> Result<(), ManifestError> {
     let (agent, curriculum, teacher) = configs;
-    typed_config::<dyn AgentConfig>(PluginKind::Agent, agent)
-        .map_err(|e| ctx.plugin_err(&format!("{path}.agent"), e))?;
+    check_plugin(ctx, &format!("{path}.agent"), PluginKind::Agent, agent)?;
     if let Some(c) = curriculum {
-        typed_config::<dyn CurriculumConfig>(PluginKind::Curriculum, c)
-            .map_err(|e| ctx.plugin_err(&format!("{path}.curriculum"), e))?;
+        check_plugin(
+            ctx,
+            &format!("{path}.curriculum"),
+            PluginKind::Curriculum,
+            c,
+        )?;
     }
     if let Some(t) = teacher {
-        typed_config::<dyn TeacherConfig>(PluginKind::Teacher, t)
-            .map_err(|e| ctx.plugin_err(&format!("{path}.teacher"), e))?;
+        check_plugin(ctx, &format!("{path}.teacher"), PluginKind::Teacher, t)?;
     }
     Ok(())
+}
+
+fn typed_check(kind: PluginKind, spec: &Value) -> Result<(), MocError> {
+    match kind {
+        PluginKind::Env => typed_config::<dyn EnvConfig>(kind, spec).map(drop),
+        PluginKind::Agent => typed_config::<dyn AgentConfig>(kind, spec).map(drop),
+        PluginKind::Curriculum => typed_config::<dyn CurriculumConfig>(kind, spec).map(drop),
+        PluginKind::Teacher => typed_config::<dyn TeacherConfig>(kind, spec).map(drop),
+        other => Err(MocError::invalid(format!(
+            "a manifest cannot name a {other} here"
+        ))),
+    }
+}
+
+/// Deserialises a plugin table through the registry; on an error without a field path (the
+/// typetag content buffer loses it) finds the offending field by trying each one alone over
+/// the plugin's default config.
+fn check_plugin(
+    ctx: &Ctx,
+    path: &str,
+    kind: PluginKind,
+    spec: &Value,
+) -> Result<(), ManifestError> {
+    let Err(e) = typed_check(kind, spec) else {
+        return Ok(());
+    };
+    let first = ctx.plugin_err(path, e);
+    if first.path != path {
+        return Err(first);
+    }
+    let name = spec.get("type").and_then(Value::as_str).unwrap_or_default();
+    let default = moc_api::registry::plugins()
+        .into_iter()
+        .find(|p| p.kind == kind && p.name == name)
+        .map(|p| p.config);
+    if let (Some(Value::Object(default)), Some(fields)) = (default, spec.as_object()) {
+        for (k, v) in fields {
+            if k == "type" {
+                continue;
+            }
+            let mut one = default.clone();
+            one.insert(k.clone(), v.clone());
+            if let Err(e) = typed_check(kind, &Value::Object(one)) {
+                let located = ctx.plugin_err(path, e);
+                if located.path == path {
+                    return Err(ctx.err(join(path, k), located.message));
+                }
+                return Err(located);
+            }
+        }
+    }
+    Err(first)
 }
 
 /// Builds one copy of a task's env to read its spec (layout, episode length).

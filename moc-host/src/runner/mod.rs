@@ -15,7 +15,6 @@
 //! DIR/report.md, DIR/plots/  the report
 //! ```
 
-pub mod engine;
 pub mod manifest;
 pub mod store;
 
@@ -30,9 +29,9 @@ use moc_api::{EnvSpec, EpisodeOutcome, EpisodePlan, StateSnapshot};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use self::engine as trainer;
 use self::manifest::{Expanded, Manifest, ManifestError, RunPlan};
 use self::store::write_atomic;
+use crate::train as trainer;
 
 /// The built-in quickstart manifest (`moc run` with no manifest).
 pub const QUICKSTART: &str = include_str!("../quickstart.toml");
@@ -429,6 +428,10 @@ impl Observer {
 }
 
 impl trainer::TrainObserver for Observer {
+    fn show_progress(&self) -> bool {
+        false
+    }
+
     fn on_eval(&mut self, row: &trainer::EvalRow) {
         let line = format!(
             "{},{},{},{},{}\n",
