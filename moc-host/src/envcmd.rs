@@ -14,9 +14,9 @@ pub fn build(name: &str) -> anyhow::Result<Box<dyn Environment>> {
         PluginKind::Env,
         &json!({ "type": name }),
     )?;
-    Ok(config
+    config
         .build()
-        .with_context(|| format!("building env `{name}`"))?)
+        .with_context(|| format!("building env `{name}`"))
 }
 
 /// A bound as JSON: finite numbers as numbers, infinities as the strings `"inf"` / `"-inf"`.
