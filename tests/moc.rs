@@ -386,3 +386,68 @@ fn bad_module_configs_are_clear_errors() {
     .to_string();
     assert!(err.contains("appears twice"), "{err}");
 }
+
+#[test]
+fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
+    moc_host::link_builtin_plugins();
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/manifests/ablations.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    // Same entries, tiny budget: 3 agent updates (= outer episodes) of 4 x 64 steps.
+    let text = text
+        .replace("seeds = 3", "seeds = 1")
+        .replace("budget = 200000", "budget = 768")
+        .replace(
+            "n_steps = 512, batch_size = 256",
+            "n_steps = 64, batch_size = 128",
+        );
+    let manifest =
+        moc_host::runner::manifest::parse("ablations.toml", &text, path.parent().unwrap())
+            .unwrap_or_else(|e| panic!("{e}"));
+    let expanded = manifest.expand();
+    assert_eq!(expanded.runs.len(), 14, "every ablation entry");
+    for plan in &expanded.runs {
+        let spec = moc_host::train::RunSpec {
+            env: plan.env.clone(),
+            agent: plan.agent.clone(),
+            curriculum: plan.curriculum.clone(),
+            teacher: plan.teacher.clone(),
+            budget: plan.budget,
+            seed: plan.seed,
+            n_envs: plan.n_envs,
+            eval_every: 0,
+            eval_episodes: 2,
+            checkpoint_every: 0,
+        };
+        let summary = moc_host::train::train(&spec, None, &mut moc_host::train::NoObserver)
+            .unwrap_or_else(|e| panic!("{}: {e:#}", plan.method));
+        assert!(
+            summary.env_steps >= 768,
+            "{}: {} steps",
+            plan.method,
+            summary.env_steps
+        );
+        if plan.curriculum.is_some() {
+            // The outer step ran: MOC's loss is among the last update's stats.
+            assert!(
+                summary.last_stats.contains_key("curriculum/moc/outer_loss"),
+                "{}: {:?}",
+                plan.method,
+                summary.last_stats.keys().collect::<Vec<_>>()
+            );
+        }
+    }
+}
+
+#[test]
+fn evaluation_context_carries_the_evaluation_task_goal() {
+    let moc = moc(MocConfig::default());
+    let task = moc_api::TaskSpec {
+        initial_state: Some(vec![0.1, 0.2]),
+        goal: Some(vec![-0.3, 0.4]),
+    };
+    let c = moc.evaluation_context(&task);
+    assert_eq!(c.len(), moc.context_dim());
+    assert_eq!(&c[..4], &[-0.3, 0.4, 0.1, 0.2], "goal then initial state");
+    assert_eq!(&c[4..], &moc.current_context(0)[4..], "memory read as now");
+}

@@ -194,6 +194,13 @@ pub trait Curriculum: Send {
         0.0
     }
 
+    /// The context the agent acts on when evaluated on `task` (a task of the env's own
+    /// distribution, both parts set where settable). Default: zeros.
+    fn evaluation_context(&self, task: &TaskSpec) -> Vec<f32> {
+        let _ = task;
+        vec![0.0; self.context_dim()]
+    }
+
     /// Learns from a finished episode of copy `env_index`.
     fn end_episode(&mut self, env_index: usize, plan: &EpisodePlan, outcome: &EpisodeOutcome);
 
