@@ -1,1 +1,249 @@
-//! Integration tests: ppo (being written).
+//! Integration tests of the PPO agent and the training loop (`moc_host::train`).
+
+use moc_host::train::{Checkpoint, NoObserver, RunSpec, TrainObserver, TrainResult, train};
+use serde_json::json;
+
+fn fake_spec(budget: u64, seed: u64) -> RunSpec {
+    moc_host::link_builtin_plugins();
+    RunSpec {
+        env: json!({ "type": "testkit/fake-env" }),
+        agent: json!({
+            "type": "ppo", "n_steps": 256, "batch_size": 64, "n_epochs": 10,
+            "gamma": 0.99, "learning_rate": 1e-3,
+        }),
+        curriculum: None,
+        teacher: None,
+        budget,
+        seed,
+        n_envs: 4,
+        eval_every: 4096,
+        eval_episodes: 20,
+        checkpoint_every: 0,
+    }
+}
+
+#[test]
+fn ppo_learns_the_fake_reaching_task() {
+    // Point in [-1, 1]^2, random start and goal, 20 steps: success = within 0.1 of the goal.
+    let summary = train(&fake_spec(12_288, 1), None, &mut NoObserver).unwrap();
+    let last = summary.eval_rows.last().unwrap();
+    assert_eq!(last.env_steps, 12_288);
+    assert!(
+        last.success_rate >= 0.9,
+        "success rate {} after {} steps: {:?}",
+        last.success_rate,
+        last.env_steps,
+        summary.eval_rows
+    );
+    assert!(summary.success_rate_last20 >= 0.9, "{summary:?}");
+}
+
+#[test]
+fn same_spec_twice_gives_identical_eval_rows() {
+    let mut spec = fake_spec(3072, 5);
+    spec.eval_every = 1024;
+    spec.eval_episodes = 5;
+    let a = train(&spec, None, &mut NoObserver).unwrap();
+    let b = train(&spec, None, &mut NoObserver).unwrap();
+    assert_eq!(a.eval_rows.len(), 3);
+    for (x, y) in a.eval_rows.iter().zip(&b.eval_rows) {
+        assert!(x.same_outcome(y), "{x:?} vs {y:?}");
+    }
+    assert_eq!(
+        a.mean_reward_last20.to_bits(),
+        b.mean_reward_last20.to_bits()
+    );
+    let mut other = spec.clone();
+    other.seed = 6;
+    let c = train(&other, None, &mut NoObserver).unwrap();
+    assert!(!a.eval_rows[0].same_outcome(&c.eval_rows[0]));
+}
+
+#[derive(Default)]
+struct Collect {
+    checkpoints: Vec<Checkpoint>,
+    updates: Vec<(u64, f64)>,
+    episodes: usize,
+}
+
+impl TrainObserver for Collect {
+    fn on_update(&mut self, env_steps: u64, stats: &moc_api::LearnStats) {
+        self.updates.push((env_steps, stats["loss"]));
+    }
+    fn on_episode(
+        &mut self,
+        _: usize,
+        _: &moc_api::EpisodePlan,
+        _: &moc_api::EpisodeOutcome,
+        _: &moc_api::StateSnapshot,
+    ) {
+        self.episodes += 1;
+    }
+    fn on_checkpoint(&mut self, checkpoint: &Checkpoint) -> TrainResult<()> {
+        // Through JSON, as a runner stores it.
+        let s = serde_json::to_string(checkpoint)?;
+        self.checkpoints.push(serde_json::from_str(&s)?);
+        Ok(())
+    }
+    fn show_progress(&self) -> bool {
+        false
+    }
+}
+
+#[test]
+fn checkpoint_and_resume_equal_an_uninterrupted_run() {
+    let mut spec = fake_spec(5120, 9);
+    spec.agent = json!({ "type": "ppo", "n_steps": 128, "batch_size": 64, "n_epochs": 3,
+                         "gamma": 0.99, "learning_rate": 1e-3 });
+    spec.eval_every = 1024;
+    spec.eval_episodes = 3;
+    spec.checkpoint_every = 1536; // not a multiple of the 512 steps per update
+    let mut full = Collect::default();
+    let a = train(&spec, None, &mut full).unwrap();
+    assert_eq!(full.checkpoints.len(), 3, "boundaries at 1536, 3072, 4608");
+    for (i, ck) in full.checkpoints.iter().enumerate() {
+        let mut resumed = Collect::default();
+        let b = train(&spec, Some(ck.clone()), &mut resumed).unwrap();
+        assert_eq!(
+            a.eval_rows.len(),
+            b.eval_rows.len(),
+            "resume from checkpoint {i}"
+        );
+        for (x, y) in a.eval_rows.iter().zip(&b.eval_rows) {
+            assert!(x.same_outcome(y), "checkpoint {i}: {x:?} vs {y:?}");
+        }
+        assert_eq!(b.env_steps, a.env_steps);
+        assert_eq!(b.episodes, a.episodes);
+        assert_eq!(
+            a.mean_reward_last20.to_bits(),
+            b.mean_reward_last20.to_bits()
+        );
+        // Updates after the checkpoint are identical, and so are later checkpoints.
+        let tail = &full.updates[full.updates.len() - resumed.updates.len()..];
+        assert_eq!(tail, &resumed.updates[..]);
+        for (x, y) in full.checkpoints[i + 1..].iter().zip(&resumed.checkpoints) {
+            assert_eq!(x.agent, y.agent);
+            assert_eq!(x.curriculum, y.curriculum);
+            assert_eq!(x.env_steps, y.env_steps);
+        }
+    }
+}
+
+#[test]
+fn a_teacher_drives_the_tasks() {
+    let mut spec = fake_spec(1024, 2);
+    spec.agent = json!({ "type": "ppo", "n_steps": 64, "n_epochs": 1 });
+    spec.teacher = Some(json!({ "type": "random" }));
+    spec.eval_episodes = 2;
+    let mut obs = Collect::default();
+    let s = train(&spec, None, &mut obs).unwrap();
+    assert_eq!(s.env_steps, 1024);
+    assert!(obs.episodes > 0);
+}
+
+#[test]
+fn a_plugin_panic_becomes_an_error() {
+    let mut spec = fake_spec(1024, 0);
+    spec.env = json!({ "type": "testkit/fake-env", "panic_at_step": 30 });
+    spec.agent = json!({ "type": "ppo", "n_steps": 64, "n_epochs": 1 });
+    let err = train(&spec, None, &mut NoObserver).unwrap_err().to_string();
+    assert!(err.contains("panic"), "{err}");
+}
+
+#[test]
+fn unknown_agent_and_bad_field_are_clear_errors() {
+    let mut spec = fake_spec(1024, 0);
+    spec.agent = json!({ "type": "ppo", "n_stepz": 64 });
+    let err = train(&spec, None, &mut NoObserver).unwrap_err().to_string();
+    assert!(err.contains("n_stepz"), "{err}");
+    spec.agent = json!({ "type": "ppx" });
+    let err = train(&spec, None, &mut NoObserver).unwrap_err().to_string();
+    assert!(err.contains("ppo"), "{err}");
+}
+
+#[test]
+fn moc_train_cli_writes_metrics_and_prints_json() {
+    let bin = moc_integration_tests::moc_bin();
+    if !bin.exists() {
+        eprintln!(
+            "skipping: {} not built (cargo build --workspace)",
+            bin.display()
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(&bin)
+        .args([
+            "train",
+            "--env",
+            "testkit/fake-env",
+            "--steps",
+            "512",
+            "--seed",
+            "3",
+            "--set",
+            "n_steps=64",
+            "--set",
+            "agent.n_epochs=1",
+            "--set",
+            "n_envs=2",
+            "--set",
+            "eval_every=256",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    let last: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    for k in [
+        "env_steps",
+        "wall_seconds",
+        "env_steps_per_second",
+        "mean_reward_last20",
+        "success_rate_last20",
+    ] {
+        assert!(last.get(k).is_some(), "{k} missing in {last}");
+    }
+    assert_eq!(last["env_steps"], 512);
+    let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(csv.starts_with("env_steps,mean_episode_reward"));
+}
+
+/// RL-Zoo settings on classic/pendulum, 100k steps, 3 seeds (takes minutes: run with
+/// `cargo test --workspace --test ppo -- --ignored`).
+#[test]
+#[ignore]
+fn ppo_solves_pendulum_with_rl_zoo_settings() {
+    moc_host::link_builtin_plugins();
+    let mut ok = 0;
+    let mut rewards = vec![];
+    for seed in 0..3 {
+        let spec = RunSpec {
+            env: json!({ "type": "classic/pendulum" }),
+            agent: moc_host::bench::rl_zoo_pendulum_agent(),
+            curriculum: None,
+            teacher: None,
+            budget: 100_000,
+            seed,
+            n_envs: 4,
+            eval_every: 0,
+            eval_episodes: 0,
+            checkpoint_every: 0,
+        };
+        let s = train(&spec, None, &mut NoObserver).unwrap();
+        eprintln!(
+            "seed {seed}: mean reward last 20 episodes {:.1} ({:.0} env-steps/s)",
+            s.mean_reward_last20, s.env_steps_per_second
+        );
+        rewards.push(s.mean_reward_last20);
+        ok += (s.mean_reward_last20 >= -400.0) as usize;
+    }
+    assert!(ok >= 2, "mean reward last 20 per seed: {rewards:?}");
+}

@@ -232,11 +232,12 @@ pub fn gae(
 ) -> (Vec<f32>, Vec<f32>) {
     let n = rewards.len();
     assert!(
-        n_envs > 0 && n % n_envs == 0,
+        n_envs > 0 && n.is_multiple_of(n_envs),
         "gae: rollout size {n} vs n_envs {n_envs}"
     );
     let n_steps = n / n_envs;
     let mut adv = vec![0.0f32; n];
+    #[allow(clippy::needless_range_loop)] // e indexes the interleaved rows, not just last_values
     for e in 0..n_envs {
         let mut next_adv = 0.0f32; // A_{t+1}
         for t in (0..n_steps).rev() {
@@ -503,6 +504,7 @@ fn cat_cols(parts: Vec<Tensor<2>>) -> Tensor<2> {
 
 /// Hand-written forward of one MLP on plain buffers: `x [batch, d_in]` -> `out [batch, d_out]`.
 /// `tmp` holds the hidden activations between layers (reused across calls).
+#[allow(clippy::too_many_arguments)]
 fn mlp_fwd(
     params: &[Vec<f32>],
     shapes: &[[usize; 2]],
@@ -844,6 +846,7 @@ impl Agent for PpoAgent {
         let mut log_probs = Vec::with_capacity(n);
         for r in 0..n {
             let mut lp = 0.0f32;
+            #[allow(clippy::needless_range_loop)]
             for j in 0..ad {
                 // a = mu + sigma * eps; log pi(a) = sum_j -eps_j^2/2 - log sigma_j - ln(2 pi)/2
                 let eps: f32 = if deterministic {
