@@ -160,23 +160,23 @@ fn robustness(name: &str, random_steps: usize, extreme_steps: usize) {
 // TriFinger: 10,000 steps per task (5,000 random, 5,000 extreme) to keep the suite quick.
 #[test]
 fn robust_reaching() {
-    robustness("trifinger/reaching", 5000, 5000);
+    robustness("trifinger/reaching", 10_000, 10_000);
 }
 #[test]
 fn robust_pushing() {
-    robustness("trifinger/pushing", 5000, 5000);
+    robustness("trifinger/pushing", 10_000, 10_000);
 }
 #[test]
 fn robust_picking() {
-    robustness("trifinger/picking", 5000, 5000);
+    robustness("trifinger/picking", 10_000, 10_000);
 }
 #[test]
 fn robust_pick_and_place() {
-    robustness("trifinger/pick_and_place", 5000, 5000);
+    robustness("trifinger/pick_and_place", 10_000, 10_000);
 }
 #[test]
 fn robust_stacking2() {
-    robustness("trifinger/stacking2", 5000, 5000);
+    robustness("trifinger/stacking2", 10_000, 10_000);
 }
 #[test]
 fn robust_point_maze_and_pendulum() {
