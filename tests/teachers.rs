@@ -132,11 +132,10 @@ fn proposals_inside_bounds_same_seed_same_sequence_and_checkpoints_resume() {
 
 #[test]
 fn fixed_rejects_a_task_outside_the_box_naming_field_and_bounds() {
-    let err = config(json!({"type": "fixed", "task": [0.0, 5.0]}))
-        .build(&env(), 0)
-        .err()
-        .expect("outside the box")
-        .to_string();
+    let err = match config(json!({"type": "fixed", "task": [0.0, 5.0]})).build(&env(), 0) {
+        Ok(_) => panic!("a task outside the box must be rejected"),
+        Err(e) => e.to_string(),
+    };
     assert!(err.contains("task[1]") && err.contains("[0, 4]"), "{err}");
     assert!(
         config(json!({"type": "fixed", "task": [0.0]}))

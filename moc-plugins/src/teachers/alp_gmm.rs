@@ -235,7 +235,7 @@ impl Teacher for AlpGmmTeacher {
             self.state.window.pop_front();
         }
         let n = self.state.tasks.len();
-        if n >= self.config.fit_rate && n % self.config.fit_rate == 0 {
+        if n >= self.config.fit_rate && n.is_multiple_of(self.config.fit_rate) {
             self.refit();
         }
     }

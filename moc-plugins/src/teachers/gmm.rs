@@ -9,6 +9,9 @@
 //! diagonal, Cholesky factors for the densities, stop when the mean log-likelihood gains less
 //! than `tol` (1e-3) or after `max_iter` (100) iterations.
 
+// Index loops over matrix rows/columns read closer to the maths here.
+#![allow(clippy::needless_range_loop)]
+
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
