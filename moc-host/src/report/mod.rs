@@ -254,7 +254,10 @@ fn fmt_num(x: f64) -> String {
 }
 
 /// The metrics of the summary table: name and accessor.
-const METRICS: [(&str, fn(&Finals) -> f64); 4] = [
+/// A summary metric: its name and how to read it from a run's [`Finals`].
+type Metric = (&'static str, fn(&Finals) -> f64);
+
+const METRICS: [Metric; 4] = [
     ("final fractional success", |f| f.fractional_success),
     ("success rate", |f| f.success_rate),
     ("mean episode reward", |f| f.reward),

@@ -458,7 +458,7 @@ impl trainer::TrainObserver for Observer {
     ) {
         self.steps_seen += outcome.length as u64;
         self.episodes += 1;
-        if self.episodes % self.stride == 0 && self.visit_lines < MAX_VISIT_LINES {
+        if self.episodes.is_multiple_of(self.stride) && self.visit_lines < MAX_VISIT_LINES {
             let line = VisitLine {
                 t: self.steps_seen,
                 goal: plan.task.goal.clone(),
