@@ -89,9 +89,9 @@ fn inner_loop(
     let mut envs: Vec<FakeEnv> = (0..N_ENVS)
         .map(|_| FakeEnv::new(FakeEnvConfig::default()).unwrap())
         .collect();
-    let mut plans = vec![];
-    let mut obs = vec![];
-    let mut returns = vec![0.0; N_ENVS];
+    let mut plans = Vec::new();
+    let mut obs = Vec::new();
+    let mut returns = [0.0; N_ENVS];
     for (e, env) in envs.iter_mut().enumerate() {
         let plan = moc.begin_episode(e).unwrap();
         obs.push(env.reset(e as u64, &plan.task).unwrap());

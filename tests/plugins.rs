@@ -184,8 +184,7 @@ fn native_module_builds_and_declares_its_shape_in_process() {
     let err = moc_api::native::host::native_module_config(&serde_json::json!({
         "type": "hello-curriculum", "width": 0
     }))
-    .err()
-    .expect("width 0 rejected")
+    .expect_err("width 0 rejected")
     .to_string();
     assert!(err.contains("width and hidden must be positive"), "{err}");
 }
@@ -193,7 +192,9 @@ fn native_module_builds_and_declares_its_shape_in_process() {
 #[test]
 fn native_plugin_failures_exit_2_with_one_line_naming_path_and_cause() {
     let faulty = plugin_lib("faulty-plugin").to_string_lossy().into_owned();
-    let cases: Vec<(String, Vec<(&str, &str)>, &str)> = vec![
+    // (library path, environment of the moc process, expected cause)
+    type Case<'a> = (String, Vec<(&'a str, &'a str)>, &'a str);
+    let cases: Vec<Case> = vec![
         ("/no/such/plugin.so".into(), vec![], "no such file"),
         (
             faulty.clone(),

@@ -140,7 +140,7 @@ enum Part {
 }
 
 enum Generator {
-    Hyper(HyperRnn),
+    Hyper(Box<HyperRnn>),
     Independent(IndependentParams),
 }
 
@@ -301,7 +301,7 @@ impl MocCurriculum {
         let counts: Vec<usize> = shapes.iter().map(|s| s.param_count()).collect();
         let n_mod = modules.len();
         let generator = if config.hyper_rnn {
-            Generator::Hyper(HyperRnn::new(
+            Generator::Hyper(Box::new(HyperRnn::new(
                 &mut rng,
                 HyperSizes {
                     input: obs_dim + n_mod,
@@ -312,7 +312,7 @@ impl MocCurriculum {
                 },
                 &counts,
                 &device,
-            ))
+            )))
         } else {
             Generator::Independent(IndependentParams::new(
                 &mut rng,
@@ -716,8 +716,8 @@ impl MocCurriculum {
         let generator = self.generator.take().expect("generator present");
         let generator = match generator {
             Generator::Hyper(h) => {
-                let g = GradientsParams::from_grads(grads, &h);
-                Generator::Hyper(self.optimizer.step(lr, h, g))
+                let g = GradientsParams::from_grads(grads, &*h);
+                Generator::Hyper(Box::new(self.optimizer.step(lr, *h, g)))
             }
             Generator::Independent(p) => {
                 let g = GradientsParams::from_grads(grads, &p);
