@@ -58,7 +58,7 @@ impl CurriculumModule for AbstractMemory {
 
     fn effect(&self, _env: &EnvSpec, y: Tensor<2>) -> Result<ModuleEffect> {
         let m = self.config.width;
-        let row = y.slice([0..1]).squeeze_dim::<1>(0);
+        let row = y.slice(0..1).squeeze_dim::<1>(0);
         Ok(ModuleEffect::MemoryWrite {
             slots: self.config.slots,
             erase: sigmoid(row.clone().slice(0..m)),

@@ -20,7 +20,7 @@ pub fn squash_into(space: &BoxSpace, y: Tensor<2>) -> Result<Tensor<1>> {
         ));
     }
     let device = y.device();
-    let u = y.slice([0..1]).squeeze_dim::<1>(0).tanh();
+    let u = y.slice(0..1).squeeze_dim::<1>(0).tanh();
     let (centre, half) = space.centre_and_half_width();
     Ok(u * tensor1(half, &device) + tensor1(centre, &device))
 }
