@@ -39,6 +39,21 @@ fn ppo_learns_the_fake_reaching_task() {
 }
 
 #[test]
+fn ppo_learns_point_maze_open_layout() {
+    let mut spec = fake_spec(8192, 0);
+    spec.env = json!({ "type": "point-maze", "layout": "open" });
+    let summary = train(&spec, None, &mut NoObserver).unwrap();
+    let last = summary.eval_rows.last().unwrap();
+    assert_eq!(last.env_steps, 8192);
+    assert!(
+        last.success_rate >= 0.9,
+        "success rate {}: {:?}",
+        last.success_rate,
+        summary.eval_rows
+    );
+}
+
+#[test]
 fn same_spec_twice_gives_identical_eval_rows() {
     let mut spec = fake_spec(3072, 5);
     spec.eval_every = 1024;

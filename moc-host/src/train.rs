@@ -63,7 +63,8 @@ pub struct RunSpec {
 }
 
 /// One evaluation: deterministic actions, `eval_episodes` episodes on the env's default task
-/// distribution, on a separate seeded env copy, with a zero curriculum context.
+/// distribution (`sample_task`, seeded), on a separate env copy, with the context
+/// `Curriculum::evaluation_context` gives for the task.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalRow {
     /// Env steps of training so far.
@@ -499,6 +500,8 @@ fn train_inner(
     let mut obs_batch = Vec::with_capacity(n * od);
     let mut ctx_batch = Vec::with_capacity(n * cd);
 
+    // Tasks the env rejected at reset (replaced by its default distribution).
+    let rejected = std::cell::Cell::new(0u64);
     // Starts a fresh episode in copy `e`.
     let begin = |e: usize,
                  envs: &mut VecEnv,
@@ -512,9 +515,20 @@ fn train_inner(
                 plan.context.len()
             );
         }
-        let obs = envs
-            .reset(e, rng.next_u64(), &plan.task)
-            .with_context(|| format!("reset of env copy {e}"))?;
+        let seed = rng.next_u64();
+        let obs = match envs.reset(e, seed, &plan.task) {
+            Ok(obs) => obs,
+            // A task the env rejects (e.g. a start inside a wall): the episode runs on the
+            // env's default distribution instead (same seed, same context), and is counted.
+            Err(moc_api::MocError::Invalid(_)) if plan.task != TaskSpec::default() => {
+                rejected.set(rejected.get() + 1);
+                envs.reset(e, seed, &TaskSpec::default())
+                    .with_context(|| format!("reset of env copy {e}"))?
+            }
+            Err(err) => {
+                return Err(anyhow::Error::new(err).context(format!("reset of env copy {e}")));
+            }
+        };
         Ok(Slot {
             obs,
             plan,
@@ -673,6 +687,7 @@ fn train_inner(
             "env_steps_per_second".into(),
             (env_steps - steps_at_start) as f64 / elapsed.max(1e-9),
         );
+        stats.insert("rejected_tasks".into(), rejected.get() as f64);
         if !finished.is_empty() {
             let k = finished.len() as f64;
             stats.insert(
@@ -715,7 +730,7 @@ fn train_inner(
                 agent.as_mut(),
                 eval_env.as_mut(),
                 spec,
-                cd,
+                curriculum.as_ref(),
                 eval_rows.len() as u64,
             )?;
             row.env_steps = env_steps;
@@ -798,16 +813,26 @@ fn evaluate(
     agent: &mut dyn Agent,
     env: &mut dyn Environment,
     spec: &RunSpec,
-    context_dim: usize,
+    curriculum: &dyn Curriculum,
     eval_index: u64,
 ) -> anyhow::Result<EvalRow> {
     let max_len = env.spec().episode_length.saturating_mul(2) + 10;
-    let ctx = vec![0.0f32; context_dim];
+    let context_dim = curriculum.context_dim();
     let (mut ret_sum, mut frac_sum, mut solved) = (0.0f64, 0.0f64, 0usize);
     let base = mix(mix(spec.seed, 4), eval_index);
     for k in 0..spec.eval_episodes {
+        // A task of the env's own distribution, and the context the curriculum gives for it.
+        let mut task_rng = ChaCha8Rng::seed_from_u64(mix(base, 2 * k as u64 + 1));
+        let task = env.sample_task(&mut task_rng);
+        let ctx = curriculum.evaluation_context(&task);
+        if ctx.len() != context_dim {
+            anyhow::bail!(
+                "curriculum gave an evaluation context of {} values, declared {context_dim}",
+                ctx.len()
+            );
+        }
         let mut obs = env
-            .reset(mix(base, k as u64), &TaskSpec::default())
+            .reset(mix(base, 2 * k as u64), &task)
             .context("evaluation reset")?;
         let mut ret = 0.0f64;
         let mut info = Info::default();
