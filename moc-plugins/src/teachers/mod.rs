@@ -7,12 +7,15 @@ use moc_api::{BoxSpace, EpisodeOutcome, MocError, Result};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+pub mod adr;
 pub mod alp_gmm;
 pub mod fixed;
 pub mod gan;
 pub mod gmm;
 pub mod goal_gan;
 pub mod random;
+#[cfg(test)]
+mod test_support;
 
 /// Which number of an [`EpisodeOutcome`] a reward-driven teacher (ALP-GMM) learns from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
