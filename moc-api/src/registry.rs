@@ -195,7 +195,9 @@ pub fn type_name(spec: &serde_json::Value) -> Result<&str> {
         Some(other) => Err(MocError::invalid(format!(
             "type: expected a string, got {other}"
         ))),
-        None => Err(MocError::invalid("type: missing (every plugin config names its `type`)")),
+        None => Err(MocError::invalid(
+            "type: missing (every plugin config names its `type`)",
+        )),
     }
 }
 
@@ -217,12 +219,35 @@ where
     serde_path_to_error::deserialize::<_, Box<T>>(spec.clone()).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner().to_string();
-        if path == "." || path.is_empty() {
+        let path = if path == "." || path.is_empty() {
+            // typetag buffers the table, which hides the path: find the field that fails on
+            // its own.
+            failing_field::<T>(name, spec).unwrap_or_default()
+        } else {
+            path
+        };
+        if path.is_empty() {
             MocError::invalid(format!("{kind} `{name}`: {inner}"))
         } else {
             MocError::invalid(format!("{kind} `{name}`: field `{path}`: {inner}"))
         }
     })
+}
+
+fn failing_field<T: ?Sized>(name: &str, spec: &serde_json::Value) -> Option<String>
+where
+    Box<T>: serde::de::DeserializeOwned,
+{
+    let fields = spec.as_object()?;
+    fields
+        .iter()
+        .filter(|(k, _)| *k != "type")
+        .find_map(|(k, v)| {
+            let alone = serde_json::json!({ "type": name, k.as_str(): v });
+            serde_json::from_value::<Box<T>>(alone)
+                .is_err()
+                .then(|| k.clone())
+        })
 }
 
 /// A config as its JSON, with `type` and every field (defaults filled) — the round trip of

@@ -508,7 +508,7 @@ fn train_inner(
                  curriculum: &mut Box<dyn Curriculum>,
                  rng: &mut ChaCha8Rng|
      -> anyhow::Result<Slot> {
-        let plan = curriculum.begin_episode(e)?;
+        let mut plan = curriculum.begin_episode(e)?;
         if plan.context.len() != cd {
             anyhow::bail!(
                 "curriculum gave a context of {} values, declared {cd}",
@@ -518,11 +518,14 @@ fn train_inner(
         let seed = rng.next_u64();
         let obs = match envs.reset(e, seed, &plan.task) {
             Ok(obs) => obs,
-            // A task the env rejects (e.g. a start inside a wall): the episode runs on the
-            // env's default distribution instead (same seed, same context), and is counted.
+            // A task the env rejects (e.g. a goal inside a wall): the curriculum learns that
+            // it failed (a zero-length, unsuccessful episode), and the episode runs on the
+            // env's default distribution instead (same seed, same context), counted.
             Err(moc_api::MocError::Invalid(_)) if plan.task != TaskSpec::default() => {
                 rejected.set(rejected.get() + 1);
-                envs.reset(e, seed, &TaskSpec::default())
+                curriculum.end_episode(e, &plan, &EpisodeOutcome::default());
+                plan.task = TaskSpec::default();
+                envs.reset(e, seed, &plan.task)
                     .with_context(|| format!("reset of env copy {e}"))?
             }
             Err(err) => {
