@@ -13,6 +13,7 @@ pub mod fixed;
 pub mod gan;
 pub mod gmm;
 pub mod goal_gan;
+pub mod plr;
 pub mod random;
 #[cfg(test)]
 mod test_support;
