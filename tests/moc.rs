@@ -408,16 +408,10 @@ fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
     assert_eq!(expanded.runs.len(), 14, "every ablation entry");
     for plan in &expanded.runs {
         let spec = moc_host::train::RunSpec {
-            env: plan.env.clone(),
-            agent: plan.agent.clone(),
-            curriculum: plan.curriculum.clone(),
-            teacher: plan.teacher.clone(),
-            budget: plan.budget,
-            seed: plan.seed,
-            n_envs: plan.n_envs,
             eval_every: 0,
             eval_episodes: 2,
             checkpoint_every: 0,
+            ..plan.run_spec()
         };
         let summary = moc_host::train::train(&spec, None, &mut moc_host::train::NoObserver)
             .unwrap_or_else(|e| panic!("{}: {e:#}", plan.method));

@@ -33,7 +33,8 @@ pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
 pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     match args.which.as_str() {
         "ppo" => bench_ppo(&args.env, args.steps),
-        other => anyhow::bail!("unknown benchmark `{other}` (available: ppo)"),
+        "moc-overhead" => bench_moc_overhead(&args.env, args.steps),
+        other => anyhow::bail!("unknown benchmark `{other}` (available: ppo, moc-overhead)"),
     }
 }
 
@@ -42,19 +43,11 @@ fn bench_ppo(env: &str, steps: u64) -> anyhow::Result<()> {
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build_global();
-    let spec = RunSpec {
-        env: serde_json::json!({ "type": env }),
-        agent: rl_zoo_pendulum_agent(),
-        curriculum: None,
-        teacher: None,
-        budget: steps,
-        seed: 0,
-        n_envs: 4,
-        eval_every: 0,
-        eval_episodes: 0,
-        checkpoint_every: 0,
-    };
-    let summary = train(&spec, None, &mut NoObserver)?;
+    let summary = train(
+        &bench_spec(env, rl_zoo_pendulum_agent(), None, steps),
+        None,
+        &mut NoObserver,
+    )?;
     let ours = summary.env_steps_per_second;
     println!(
         "ppo on {env}: {:.0} env-steps/s (rollout + update, one thread, {} env steps in {:.1} s)",
@@ -77,4 +70,73 @@ fn bench_ppo(env: &str, steps: u64) -> anyhow::Result<()> {
         })
     );
     Ok(())
+}
+
+/// The agent both sides of `moc bench moc-overhead` train (the ablations manifest's).
+pub fn overhead_agent() -> serde_json::Value {
+    serde_json::json!({
+        "type": "ppo", "n_steps": 512, "batch_size": 256, "n_epochs": 4,
+        "gamma": 0.99, "learning_rate": 1e-3,
+    })
+}
+
+/// `moc bench moc-overhead --env E --steps N`: wall time of MOC (all four modules, Bellman
+/// objective) over plain PPO on the same env, agent, budget and seed, measured back to back in
+/// one process. Goal: <= 1.15.
+fn bench_moc_overhead(env: &str, steps: u64) -> anyhow::Result<()> {
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global();
+    let env = if env == "classic/pendulum" {
+        "point-maze"
+    } else {
+        env
+    };
+    let run = |curriculum: Option<serde_json::Value>| {
+        train(
+            &bench_spec(env, overhead_agent(), curriculum, steps),
+            None,
+            &mut NoObserver,
+        )
+    };
+    let ppo = run(None)?;
+    let moc = run(Some(serde_json::json!({ "type": "moc" })))?;
+    let ratio = moc.wall_seconds / ppo.wall_seconds;
+    println!(
+        "{env}, {} env steps: PPO {:.2} s, MOC {:.2} s, MOC / PPO = {ratio:.3} (goal <= 1.15)",
+        ppo.env_steps, ppo.wall_seconds, moc.wall_seconds
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "moc-overhead",
+            "env": env,
+            "env_steps": ppo.env_steps,
+            "ppo_wall_seconds": ppo.wall_seconds,
+            "moc_wall_seconds": moc.wall_seconds,
+            "ratio": ratio,
+        })
+    );
+    Ok(())
+}
+
+/// A benchmark run: 4 env copies, seed 0, no evaluation, no checkpoints.
+fn bench_spec(
+    env: &str,
+    agent: serde_json::Value,
+    curriculum: Option<serde_json::Value>,
+    steps: u64,
+) -> RunSpec {
+    RunSpec {
+        env: serde_json::json!({ "type": env }),
+        agent,
+        curriculum,
+        teacher: None,
+        budget: steps,
+        seed: 0,
+        n_envs: 4,
+        eval_every: 0,
+        eval_episodes: 0,
+        checkpoint_every: 0,
+    }
 }

@@ -165,6 +165,24 @@ pub struct RunPlan {
     pub checkpoint_every: u64,
 }
 
+impl RunPlan {
+    /// What the trainer needs to run this plan.
+    pub fn run_spec(&self) -> crate::train::RunSpec {
+        crate::train::RunSpec {
+            env: self.env.clone(),
+            agent: self.agent.clone(),
+            curriculum: self.curriculum.clone(),
+            teacher: self.teacher.clone(),
+            budget: self.budget,
+            seed: self.seed,
+            n_envs: self.n_envs,
+            eval_every: self.eval_every,
+            eval_episodes: self.eval_episodes,
+            checkpoint_every: self.checkpoint_every,
+        }
+    }
+}
+
 /// The whole expansion, written to `DIR/sweep.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Expanded {

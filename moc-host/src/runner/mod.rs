@@ -366,18 +366,7 @@ fn execute(plan: &RunPlan, spec: &EnvSpec, dir: &Path, bar: &ProgressBar) -> any
         error: None,
     };
     bar.set_position(steps_seen.min(plan.budget));
-    let run_spec = trainer::RunSpec {
-        env: plan.env.clone(),
-        agent: plan.agent.clone(),
-        curriculum: plan.curriculum.clone(),
-        teacher: plan.teacher.clone(),
-        budget: plan.budget,
-        seed: plan.seed,
-        n_envs: plan.n_envs,
-        eval_every: plan.eval_every,
-        eval_episodes: plan.eval_episodes,
-        checkpoint_every: plan.checkpoint_every,
-    };
+    let run_spec = plan.run_spec();
     trainer::train(&run_spec, resume.map(|c| c.checkpoint), &mut observer)?;
     if let Some(e) = observer.error.take() {
         return Err(e);

@@ -1,11 +1,9 @@
 //! `initial-state`: the Base-RNN emits an initial state, squashed into the env's
 //! initial-state box and applied at reset.
 
-use moc_api::backend::Tensor;
-use moc_api::{
-    BaseRnnShape, CurriculumModule, CurriculumModuleConfig, EnvSpec, ModuleEffect, Result,
-    TaskTarget,
-};
+use moc_api::{CurriculumModule, CurriculumModuleConfig, Result, TaskTarget};
+
+use super::BoxTargetModule;
 use serde::{Deserialize, Serialize};
 
 /// Config of the initial-state module.
@@ -22,34 +20,12 @@ impl Default for InitialStateConfig {
     }
 }
 
-struct InitialState {
-    hidden: usize,
-}
-
-impl CurriculumModule for InitialState {
-    fn role(&self) -> &str {
-        "initial-state"
-    }
-
-    fn shape(&self, env: &EnvSpec) -> Result<BaseRnnShape> {
-        let space = TaskTarget::InitialState.space(env)?;
-        Ok(BaseRnnShape {
-            input: env.observation.dim(),
-            hidden: self.hidden,
-            output: space.dim(),
-        })
-    }
-
-    fn effect(&self, env: &EnvSpec, y: Tensor<2>) -> Result<ModuleEffect> {
-        let space = TaskTarget::InitialState.space(env)?;
-        Ok(ModuleEffect::InitialState(super::squash_into(space, y)?))
-    }
-}
-
 #[typetag::serde(name = "initial-state")]
 impl CurriculumModuleConfig for InitialStateConfig {
     fn build(&self) -> Result<Box<dyn CurriculumModule>> {
-        Ok(Box::new(InitialState {
+        Ok(Box::new(BoxTargetModule {
+            role: "initial-state",
+            target: TaskTarget::InitialState,
             hidden: self.hidden.max(1),
         }))
     }

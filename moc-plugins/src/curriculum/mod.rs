@@ -9,7 +9,9 @@ pub mod reward_shaping;
 pub mod subgoal;
 
 use moc_api::backend::{Tensor, tensor1};
-use moc_api::{BoxSpace, Result};
+use moc_api::{
+    BaseRnnShape, BoxSpace, CurriculumModule, EnvSpec, ModuleEffect, Result, TaskTarget,
+};
 
 /// Maps `tanh(y)` of the first row of `y [1, n]` into `space`: `centre + half_width * tanh(y)`.
 /// Differentiable in `y`; the result lies strictly inside the box.
@@ -23,4 +25,37 @@ pub fn squash_into(space: &BoxSpace, y: Tensor<2>) -> Result<Tensor<1>> {
     let u = y.slice(0..1).squeeze_dim::<1>(0).tanh();
     let (centre, half) = space.centre_and_half_width();
     Ok(u * tensor1(half, &device) + tensor1(centre, &device))
+}
+
+/// A module whose Base-RNN emits a point of one of the env's task boxes (the initial-state and
+/// subgoal modules differ only in the box and the role).
+pub struct BoxTargetModule {
+    /// Role name.
+    pub role: &'static str,
+    /// Which box.
+    pub target: TaskTarget,
+    /// Base-RNN hidden size.
+    pub hidden: usize,
+}
+
+impl CurriculumModule for BoxTargetModule {
+    fn role(&self) -> &str {
+        self.role
+    }
+
+    fn shape(&self, env: &EnvSpec) -> Result<BaseRnnShape> {
+        Ok(BaseRnnShape {
+            input: env.observation.dim(),
+            hidden: self.hidden,
+            output: self.target.space(env)?.dim(),
+        })
+    }
+
+    fn effect(&self, env: &EnvSpec, y: Tensor<2>) -> Result<ModuleEffect> {
+        let point = squash_into(self.target.space(env)?, y)?;
+        Ok(match self.target {
+            TaskTarget::Goal => ModuleEffect::Goal(point),
+            TaskTarget::InitialState => ModuleEffect::InitialState(point),
+        })
+    }
 }

@@ -1,11 +1,9 @@
 //! `subgoal`: the Base-RNN emits a goal, squashed into the env's goal box, applied at reset
 //! and given to the agent's context (a universal value function conditions on it).
 
-use moc_api::backend::Tensor;
-use moc_api::{
-    BaseRnnShape, CurriculumModule, CurriculumModuleConfig, EnvSpec, ModuleEffect, Result,
-    TaskTarget,
-};
+use moc_api::{CurriculumModule, CurriculumModuleConfig, Result, TaskTarget};
+
+use super::BoxTargetModule;
 use serde::{Deserialize, Serialize};
 
 /// Config of the subgoal module.
@@ -22,34 +20,12 @@ impl Default for SubgoalConfig {
     }
 }
 
-struct Subgoal {
-    hidden: usize,
-}
-
-impl CurriculumModule for Subgoal {
-    fn role(&self) -> &str {
-        "subgoal"
-    }
-
-    fn shape(&self, env: &EnvSpec) -> Result<BaseRnnShape> {
-        let space = TaskTarget::Goal.space(env)?;
-        Ok(BaseRnnShape {
-            input: env.observation.dim(),
-            hidden: self.hidden,
-            output: space.dim(),
-        })
-    }
-
-    fn effect(&self, env: &EnvSpec, y: Tensor<2>) -> Result<ModuleEffect> {
-        let space = TaskTarget::Goal.space(env)?;
-        Ok(ModuleEffect::Goal(super::squash_into(space, y)?))
-    }
-}
-
 #[typetag::serde(name = "subgoal")]
 impl CurriculumModuleConfig for SubgoalConfig {
     fn build(&self) -> Result<Box<dyn CurriculumModule>> {
-        Ok(Box::new(Subgoal {
+        Ok(Box::new(BoxTargetModule {
+            role: "subgoal",
+            target: TaskTarget::Goal,
             hidden: self.hidden.max(1),
         }))
     }
