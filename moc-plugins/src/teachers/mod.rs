@@ -15,6 +15,7 @@ pub mod gmm;
 pub mod goal_gan;
 pub mod plr;
 pub mod random;
+pub mod riac;
 #[cfg(test)]
 mod test_support;
 
