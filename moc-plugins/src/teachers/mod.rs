@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod adr;
 pub mod alp_gmm;
+pub mod covar_gmm;
 pub mod fixed;
 pub mod gan;
 pub mod gmm;
