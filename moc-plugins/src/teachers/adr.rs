@@ -224,11 +224,11 @@ impl Teacher for AdrTeacher {
         self.state.episodes += 1;
         let (lo_t, hi_t) = (self.config.threshold_low, self.config.threshold_high);
         let q = self.config.queue_len;
-        for i in 0..x.len() {
+        for (i, xi) in x.iter().enumerate() {
             let step = self.step(i);
             let (cur_min, cur_max) = (self.state.low[i], self.state.high[i]);
             let s = &mut self.state;
-            if x[i] == cur_min {
+            if *xi == cur_min {
                 s.min_queues[i].push_back(r);
                 if s.min_queues[i].len() >= q {
                     let mean = s.min_queues[i].iter().sum::<f64>() / q as f64;
@@ -240,7 +240,7 @@ impl Teacher for AdrTeacher {
                     s.min_queues[i].clear();
                 }
             }
-            if x[i] == cur_max {
+            if *xi == cur_max {
                 s.max_queues[i].push_back(r);
                 if s.max_queues[i].len() >= q {
                     let mean = s.max_queues[i].iter().sum::<f64>() / q as f64;

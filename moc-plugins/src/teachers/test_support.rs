@@ -128,3 +128,18 @@ pub fn learnable_quarter(teacher: &mut dyn Teacher, episodes: usize) -> (f64, f6
     }
     shares(teacher, inside, 2000)
 }
+
+#[test]
+fn new_teachers_are_registered_and_reject_unknown_fields() {
+    use moc_api::PluginKind;
+    use moc_api::registry::typed_config;
+    use serde_json::json;
+    for name in ["riac", "covar-gmm", "adr", "plr"] {
+        let config = typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &json!({"type": name}))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let mut t = config.build(&env(), 0).unwrap();
+        assert!(goal_box().contains(&part(&t.propose(), TaskTarget::Goal)));
+        let bad = json!({"type": name, "no_such_field": 1});
+        assert!(typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &bad).is_err());
+    }
+}
