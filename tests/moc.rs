@@ -253,7 +253,10 @@ fn curricula_learn_over_outer_updates() {
 
 #[test]
 fn each_curriculum_reaches_the_environment() {
-    let mut moc = moc(MocConfig::default());
+    let mut moc = moc(MocConfig {
+        exploration_noise: 0.0,
+        ..MocConfig::default()
+    });
     let mut agent = agent(moc.context_dim());
     let goal_space = env_spec().goal.unwrap();
     for e in 0..N_ENVS {
@@ -444,4 +447,40 @@ fn evaluation_context_carries_the_evaluation_task_goal() {
     assert_eq!(c.len(), moc.context_dim());
     assert_eq!(&c[..4], &[-0.3, 0.4, 0.1, 0.2], "goal then initial state");
     assert_eq!(&c[4..], &moc.current_context(0)[4..], "memory read as now");
+}
+
+#[test]
+fn exploration_noise_moves_the_task_and_the_context_tells_the_agent_the_truth() {
+    let mut moc = moc(MocConfig {
+        exploration_noise: 0.3,
+        ..MocConfig::default()
+    });
+    let goal_space = env_spec().goal.unwrap();
+    let plan = moc.begin_episode(0).unwrap();
+    let goal = plan.task.goal.clone().unwrap();
+    assert!(goal_space.contains(&goal));
+    assert_ne!(
+        goal,
+        moc.current_goal(0).unwrap(),
+        "noise moved the generated goal"
+    );
+    assert_eq!(
+        &plan.context[..2],
+        &goal[..],
+        "the context carries the goal actually set"
+    );
+    let mut env = FakeEnv::new(FakeEnvConfig::default()).unwrap();
+    env.reset(0, &plan.task).unwrap();
+    assert_eq!(env.goal(), &goal[..]);
+    // Noisy episodes still count for the outer step, whose gradient still reaches theta_h.
+    let mut agent = agent(moc.context_dim());
+    let (rollout, _) = inner_loop(&mut moc, &mut agent, 20);
+    let idx = moc.current_transitions(&rollout);
+    assert_eq!(
+        idx.len(),
+        rollout.len(),
+        "every transition ran under this outer episode"
+    );
+    let loss = moc.outer_loss(&agent, &rollout, &idx, 0).unwrap().unwrap();
+    assert!(moc.gradients(loss).iter().flatten().count() > 10);
 }

@@ -508,28 +508,41 @@ fn train_inner(
                  curriculum: &mut Box<dyn Curriculum>,
                  rng: &mut ChaCha8Rng|
      -> anyhow::Result<Slot> {
-        let mut plan = curriculum.begin_episode(e)?;
-        if plan.context.len() != cd {
-            anyhow::bail!(
-                "curriculum gave a context of {} values, declared {cd}",
-                plan.context.len()
-            );
-        }
+        // A task the env rejects (e.g. a goal inside a wall) counts as a failed, zero-length
+        // episode for the curriculum, which is asked again (up to MAX_TASK_ATTEMPTS times);
+        // then the episode runs on a task of the env's own distribution, with the context the
+        // curriculum gives that task (the agent is never told a goal it is not pursuing).
+        const MAX_TASK_ATTEMPTS: usize = 8;
         let seed = rng.next_u64();
-        let obs = match envs.reset(e, seed, &plan.task) {
-            Ok(obs) => obs,
-            // A task the env rejects (e.g. a goal inside a wall): the curriculum learns that
-            // it failed (a zero-length, unsuccessful episode), and the episode runs on the
-            // env's default distribution instead (same seed, same context), counted.
-            Err(moc_api::MocError::Invalid(_)) if plan.task != TaskSpec::default() => {
-                rejected.set(rejected.get() + 1);
-                curriculum.end_episode(e, &plan, &EpisodeOutcome::default());
-                plan.task = TaskSpec::default();
-                envs.reset(e, seed, &plan.task)
-                    .with_context(|| format!("reset of env copy {e}"))?
+        let mut attempt = 0;
+        let (plan, obs) = loop {
+            let mut plan = curriculum.begin_episode(e)?;
+            if plan.context.len() != cd {
+                anyhow::bail!(
+                    "curriculum gave a context of {} values, declared {cd}",
+                    plan.context.len()
+                );
             }
-            Err(err) => {
-                return Err(anyhow::Error::new(err).context(format!("reset of env copy {e}")));
+            match envs.reset(e, seed, &plan.task) {
+                Ok(obs) => break (plan, obs),
+                Err(moc_api::MocError::Invalid(_)) if plan.task != TaskSpec::default() => {
+                    rejected.set(rejected.get() + 1);
+                    curriculum.end_episode(e, &plan, &EpisodeOutcome::default());
+                    attempt += 1;
+                    if attempt == MAX_TASK_ATTEMPTS {
+                        plan.task = envs
+                            .env(e)
+                            .sample_task(&mut ChaCha8Rng::seed_from_u64(seed));
+                        plan.context = curriculum.evaluation_context(&plan.task);
+                        let obs = envs
+                            .reset(e, seed, &plan.task)
+                            .with_context(|| format!("reset of env copy {e}"))?;
+                        break (plan, obs);
+                    }
+                }
+                Err(err) => {
+                    return Err(anyhow::Error::new(err).context(format!("reset of env copy {e}")));
+                }
             }
         };
         Ok(Slot {

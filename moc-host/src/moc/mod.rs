@@ -62,6 +62,10 @@ pub struct MocConfig {
     pub outer_steps: usize,
     /// GAE lambda for the advantages handed to PPO-style objectives.
     pub gae_lambda: f32,
+    /// Gaussian exploration noise on generated goals and initial states, per episode, as a
+    /// standard deviation in the box's `[-1, 1]` coordinates (0: the paper's deterministic
+    /// curricula). The agent's context carries the noisy point it actually gets.
+    pub exploration_noise: f32,
     /// When no module sets the goal: uniform goals instead of the env's distribution.
     pub random_goal: bool,
     /// When no module sets the initial state: uniform initial states.
@@ -96,6 +100,7 @@ impl Default for MocConfig {
             outer_batch: 256,
             outer_steps: 1,
             gae_lambda: 0.95,
+            exploration_noise: 0.2,
             random_goal: false,
             random_initial_state: false,
             fixed_initial_state: None,
@@ -193,6 +198,10 @@ pub struct MocCurriculum {
     rng: ChaCha8Rng,
     device: Device,
     outer_updates: u64,
+    /// Contexts handed out per copy since the last generation (with their noise).
+    issued: Vec<Vec<Vec<f32>>>,
+    /// Tasks of each copy the env rejected in a row (they widen the exploration noise).
+    rejections: Vec<u32>,
 }
 
 /// A batched Base-RNN step with per-row weights: `theta [B, P]`, `x [B, in]`, `h [B, hid]`.
@@ -391,6 +400,8 @@ impl MocCurriculum {
             rng,
             device,
             outer_updates: 0,
+            issued: vec![vec![]; n_envs],
+            rejections: vec![0; n_envs],
         };
         if let Some(path) = me.config.pretrained.clone() {
             let text = std::fs::read_to_string(&path)
@@ -550,6 +561,52 @@ impl MocCurriculum {
         v.chunks(c).map(|x| x.to_vec()).collect()
     }
 
+    /// Where each per-episode module's output sits in the context.
+    fn context_ranges(&self) -> Vec<(Part, std::ops::Range<usize>)> {
+        let mut at = 0;
+        let mut out = vec![];
+        for (k, part) in self.parts.iter().enumerate() {
+            if self.modules[k].input() == BaseInput::State {
+                continue;
+            }
+            let width = match part {
+                Part::Goal => self.env.goal.as_ref().map_or(0, |g| g.dim()),
+                Part::InitialState => self.env.initial_state.as_ref().map_or(0, |g| g.dim()),
+                Part::Memory { width, .. } => *width,
+                Part::Context(n) => *n,
+                Part::Potential => 0,
+            };
+            out.push((*part, at..at + width));
+            at += width;
+        }
+        out
+    }
+
+    /// `point` moved by Gaussian noise of std `exploration_noise` in `[-1, 1]` box coordinates,
+    /// widened by every task of copy `e` the env rejected in a row (e.g. inside a wall).
+    fn explore(&mut self, e: usize, point: &[f32], space: &BoxSpace) -> Vec<f32> {
+        let streak = self.rejections[e] as f32;
+        let sigma = if self.config.exploration_noise > 0.0 {
+            self.config.exploration_noise * (1.0 + streak)
+        } else {
+            0.2 * streak
+        };
+        if sigma <= 0.0 {
+            return point.to_vec();
+        }
+        let u: Vec<f32> = space
+            .to_unit(point)
+            .iter()
+            .map(|u| {
+                // Box-Muller from the curriculum's own RNG.
+                let (a, b): (f32, f32) = (self.rng.random(), self.rng.random());
+                let z = (-2.0 * (1.0 - a).ln()).sqrt() * (std::f32::consts::TAU * b).cos();
+                (u + sigma * z).clamp(-1.0, 1.0)
+            })
+            .collect();
+        space.clip(&space.from_unit(&u))
+    }
+
     fn potential_index(&self) -> Option<usize> {
         self.parts.iter().position(|p| *p == Part::Potential)
     }
@@ -574,6 +631,7 @@ impl MocCurriculum {
                 .map(|k| Self::rows(g.thetas[k].clone().detach())),
         };
         self.input = std::mem::replace(&mut self.carried, g.next);
+        self.issued = vec![vec![]; self.n_envs];
         Ok(())
     }
 
@@ -635,7 +693,22 @@ impl MocCurriculum {
         let context = if self.context_dim == 0 {
             Tensor::zeros([b, 0], dev)
         } else {
-            g.context.clone().select(0, copy_idx.clone())
+            // The generated context plus the (constant) exploration noise the episode got.
+            let cd = self.context_dim;
+            let offsets: Vec<f32> = indices
+                .iter()
+                .flat_map(|&i| {
+                    let e = i % rollout.n_envs;
+                    let stored = &rollout.contexts[i * cd..(i + 1) * cd];
+                    let current = &self.current.context[e];
+                    stored
+                        .iter()
+                        .zip(current)
+                        .map(|(s, c)| s - c)
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+            g.context.clone().select(0, copy_idx.clone()) + tensor2(offsets, b, cd, dev)
         };
         let shaping = match self.potential_index() {
             Some(k) => {
@@ -705,7 +778,8 @@ impl MocCurriculum {
         (0..rollout.len())
             .filter(|&i| {
                 let e = i % rollout.n_envs.max(1);
-                cd == 0 || rollout.contexts[i * cd..(i + 1) * cd] == self.current.context[e][..]
+                let c = &rollout.contexts[i * cd..(i + 1) * cd];
+                cd == 0 || self.issued[e].iter().any(|x| x[..] == *c)
             })
             .collect()
     }
@@ -913,8 +987,28 @@ impl Curriculum for MocCurriculum {
 
     fn begin_episode(&mut self, env_index: usize) -> Result<EpisodePlan> {
         let e = env_index % self.n_envs;
-        let goal = match &self.current.goals {
-            Some(g) => Some(g[e].clone()),
+        let mut context = self.current.context[e].clone();
+        let ranges = self.context_ranges();
+        let goal_space = self.env.goal.clone();
+        let init_space = self.env.initial_state.clone();
+        let mut noisy = |me: &mut Self, part: Part, point: &[f32], space: &Option<BoxSpace>| {
+            let p = me.explore(
+                e,
+                point,
+                space.as_ref().expect("module part implies a space"),
+            );
+            if let Some((_, r)) = ranges.iter().find(|(q, _)| *q == part) {
+                context[r.clone()].copy_from_slice(&p);
+            }
+            p
+        };
+        let generated_goal = self.current.goals.as_ref().map(|g| g[e].clone());
+        let generated_init = self.current.inits.as_ref().map(|g| g[e].clone());
+        let generated_goal = generated_goal.map(|g| noisy(self, Part::Goal, &g, &goal_space));
+        let generated_init =
+            generated_init.map(|s| noisy(self, Part::InitialState, &s, &init_space));
+        let goal = match generated_goal {
+            Some(g) => Some(g),
             None if self.config.random_goal => Some(
                 moc_api::TaskTarget::Goal
                     .space(&self.env)?
@@ -922,8 +1016,8 @@ impl Curriculum for MocCurriculum {
             ),
             None => None,
         };
-        let initial_state = match &self.current.inits {
-            Some(s) => Some(s[e].clone()),
+        let initial_state = match generated_init {
+            Some(s) => Some(s),
             None => match (
                 &self.config.fixed_initial_state,
                 self.config.random_initial_state,
@@ -937,12 +1031,13 @@ impl Curriculum for MocCurriculum {
                 (None, false) => None,
             },
         };
+        self.issued[e].push(context.clone());
         Ok(EpisodePlan {
             task: TaskSpec {
                 initial_state,
                 goal,
             },
-            context: self.current.context[e].clone(),
+            context,
         })
     }
 
@@ -983,6 +1078,12 @@ impl Curriculum for MocCurriculum {
 
     fn end_episode(&mut self, env_index: usize, _plan: &EpisodePlan, outcome: &EpisodeOutcome) {
         let e = env_index % self.n_envs;
+        // A zero-length episode is a task the env rejected (see the trainer).
+        if outcome.length == 0 {
+            self.rejections[e] += 1;
+        } else {
+            self.rejections[e] = 0;
+        }
         if outcome.final_obs.len() == self.env.observation.dim() {
             self.carried.final_obs[e] = outcome.final_obs.clone();
         }
