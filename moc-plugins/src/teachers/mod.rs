@@ -1,4 +1,4 @@
-//! Task-level teachers (ALP-GMM, GoalGAN, InitialGAN, random, fixed, ...).
+//! Task-level teachers (ALP-GMM, GoalGAN, InitialGAN, RIAC, Covar-GMM, ADR, PLR, random, fixed).
 //!
 //! Every teacher owns a seeded [`ChaCha8Rng`], proposes tasks inside the box of its
 //! [`TaskTarget`] and round-trips its whole state (RNG included) through `save` / `load`.
