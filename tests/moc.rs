@@ -484,3 +484,58 @@ fn exploration_noise_moves_the_task_and_the_context_tells_the_agent_the_truth() 
     let loss = moc.outer_loss(&agent, &rollout, &idx, 0).unwrap().unwrap();
     assert!(moc.gradients(loss).iter().flatten().count() > 10);
 }
+
+#[test]
+fn memory_pre_training_starts_a_run_from_a_saved_hyper_rnn_and_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("hyper.json").to_string_lossy().into_owned();
+    let mut first = moc(MocConfig {
+        save_to: Some(path.clone()),
+        ..MocConfig::default()
+    });
+    let mut agent1 = agent(first.context_dim());
+    for _ in 0..2 {
+        let (rollout, _) = inner_loop(&mut first, &mut agent1, 15);
+        first.after_learn(&mut agent1, &rollout).unwrap();
+    }
+    let second = moc(MocConfig {
+        pretrained: Some(path.clone()),
+        ..MocConfig::default()
+    });
+    assert!(
+        second.parameters() == first.parameters(),
+        "Hyper-RNN restored"
+    );
+    // The saved memory is the one the first run ended with; the second run starts from it
+    // (its first generation then writes on top of it, unlike a fresh run's empty memory).
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let saved_memory: Vec<f32> = serde_json::from_value(saved["memory"][0].clone()).unwrap();
+    assert!(saved_memory == first.memory_values(0), "memory saved");
+    let fresh = moc(MocConfig::default());
+    assert!(fresh.parameters() != first.parameters());
+    assert!(
+        second.memory_values(0) != fresh.memory_values(0),
+        "memory restored"
+    );
+    // A missing checkpoint is a clear error naming the field and the file.
+    let err = MocCurriculum::new(
+        MocConfig {
+            pretrained: Some("/no/such/hyper.json".into()),
+            ..MocConfig::default()
+        },
+        &CurriculumInit {
+            env: env_spec(),
+            n_envs: N_ENVS,
+            gamma: 0.9,
+            seed: 7,
+        },
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        err.contains("moc.pretrained") && err.contains("/no/such/hyper.json"),
+        "{err}"
+    );
+}

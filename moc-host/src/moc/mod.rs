@@ -873,6 +873,27 @@ impl MocCurriculum {
         }
     }
 
+    /// Replaces every generator parameter tensor (order of [`MocCurriculum::parameters`]);
+    /// the caller has checked the shapes.
+    fn set_parameters(&mut self, params: &[Vec<f32>]) {
+        let dev = self.device.clone();
+        let linears: Vec<&mut burn::nn::Linear> = match self.generator.as_mut().expect("generator")
+        {
+            Generator::Hyper(h) => h.linears_mut(),
+            Generator::Independent(p) => p.linears_mut(),
+        };
+        let mut values = params.iter();
+        for l in linears {
+            let [r, c] = l.weight.val().dims();
+            let w = values.next().expect("weight values").clone();
+            l.weight = Param::from_tensor(tensor2(w, r, c, &dev).require_grad());
+            if l.bias.is_some() {
+                let b = values.next().expect("bias values").clone();
+                l.bias = Some(Param::from_tensor(tensor1(b, &dev).require_grad()));
+            }
+        }
+    }
+
     /// The goal the current curricula give copy `e` (if a module sets it).
     pub fn current_goal(&self, e: usize) -> Option<Vec<f32>> {
         self.current.goals.as_ref().map(|g| g[e].clone())
@@ -933,13 +954,7 @@ impl MocCurriculum {
                 "saved Hyper-RNN has a different shape (modules, hidden sizes or env differ)",
             ));
         }
-        for (t, (new, old)) in params.iter().zip(&mine).enumerate() {
-            for (i, (a, b)) in new.iter().zip(old).enumerate() {
-                if a != b {
-                    self.perturb(t, i, a - b);
-                }
-            }
-        }
+        self.set_parameters(&params);
         if let Ok(mem) = serde_json::from_value::<Vec<Vec<f32>>>(state["memory"].clone()) {
             for (e, m) in self.carried.memory.iter_mut().enumerate() {
                 let src = &mem[e.min(mem.len().saturating_sub(1))];
