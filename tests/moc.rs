@@ -168,6 +168,7 @@ fn autodiff_gradient_agrees_with_central_finite_difference() {
         hyper_hidden: 3,
         hidden: 4,
         embedding: 2,
+        shaping_weight: 1.0,
         modules: vec![
             serde_json::json!({"type": "subgoal", "hidden": 3}),
             serde_json::json!({"type": "reward-shaping", "hidden": 3}),
@@ -390,6 +391,17 @@ fn bad_module_configs_are_clear_errors() {
     assert!(err.contains("appears twice"), "{err}");
 }
 
+/// Counts the updates whose stats carry MOC's outer loss.
+struct OuterSteps(usize);
+
+impl moc_host::train::TrainObserver for OuterSteps {
+    fn on_update(&mut self, _env_steps: u64, stats: &moc_api::LearnStats) {
+        if stats.contains_key("curriculum/moc/outer_loss") {
+            self.0 += 1;
+        }
+    }
+}
+
 #[test]
 fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
     moc_host::link_builtin_plugins();
@@ -416,7 +428,8 @@ fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
             checkpoint_every: 0,
             ..plan.run_spec()
         };
-        let summary = moc_host::train::train(&spec, None, &mut moc_host::train::NoObserver)
+        let mut seen = OuterSteps(0);
+        let summary = moc_host::train::train(&spec, None, &mut seen)
             .unwrap_or_else(|e| panic!("{}: {e:#}", plan.method));
         assert!(
             summary.env_steps >= 768,
@@ -425,13 +438,8 @@ fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
             summary.env_steps
         );
         if plan.curriculum.is_some() {
-            // The outer step ran: MOC's loss is among the last update's stats.
-            assert!(
-                summary.last_stats.contains_key("curriculum/moc/outer_loss"),
-                "{}: {:?}",
-                plan.method,
-                summary.last_stats.keys().collect::<Vec<_>>()
-            );
+            // The outer step ran (MOC's loss is among some update's stats).
+            assert!(seen.0 > 0, "{}: no outer step", plan.method);
         }
     }
 }

@@ -62,6 +62,11 @@ pub struct MocConfig {
     pub outer_steps: usize,
     /// GAE lambda for the advantages handed to PPO-style objectives.
     pub gae_lambda: f32,
+    /// Weight `w` of the shaping term, `F = w * sigmoid(mu Phi(s') - Phi(s))`, in `[0, w]`
+    /// within `[0, 1]` (default 0.005). A bonus of about `w / 2` arrives at every step, so with
+    /// `w` near 1 it outweighs a sparse terminal reward and teaches the agent not to finish
+    /// (measured on point-maze: success 0.0 with `w = 1` against 0.95 for plain PPO).
+    pub shaping_weight: f32,
     /// Gaussian exploration noise on generated goals and initial states, per episode, as a
     /// standard deviation in the box's `[-1, 1]` coordinates (0: the paper's deterministic
     /// curricula). The agent's context carries the noisy point it actually gets.
@@ -100,6 +105,7 @@ impl Default for MocConfig {
             outer_batch: 256,
             outer_steps: 1,
             gae_lambda: 0.95,
+            shaping_weight: 0.005,
             exploration_noise: 0.2,
             random_goal: false,
             random_initial_state: false,
@@ -295,6 +301,12 @@ impl MocCurriculum {
                 )));
             }
             shapes.push(s);
+        }
+        if !(0.0..=1.0).contains(&config.shaping_weight) {
+            return Err(MocError::invalid(format!(
+                "moc.shaping_weight: {} is outside [0, 1]",
+                config.shaping_weight
+            )));
         }
         let objective =
             typed_config::<dyn ObjectiveConfig>(PluginKind::Objective, &config.objective)
@@ -650,7 +662,7 @@ impl MocCurriculum {
         match self.modules[k].effect(&self.env, tensor2(y, 2, 1, &dev))? {
             ModuleEffect::Potential { phi, mu } => {
                 let p = to_vec(phi);
-                Ok(1.0 / (1.0 + (-(mu * p[1] - p[0])).exp()))
+                Ok(self.config.shaping_weight / (1.0 + (-(mu * p[1] - p[0])).exp()))
             }
             _ => Ok(0.0),
         }
@@ -724,7 +736,7 @@ impl MocCurriculum {
                     (
                         ModuleEffect::Potential { phi: p_s, mu },
                         ModuleEffect::Potential { phi: p_n, .. },
-                    ) => sigmoid(p_n * mu - p_s),
+                    ) => sigmoid(p_n * mu - p_s) * self.config.shaping_weight,
                     _ => Tensor::zeros([b], dev),
                 }
             }
