@@ -168,7 +168,7 @@ fn autodiff_gradient_agrees_with_central_finite_difference() {
         hyper_hidden: 3,
         hidden: 4,
         embedding: 2,
-        shaping_weight: 1.0,
+        shaping_weight: Some(1.0),
         modules: vec![
             serde_json::json!({"type": "subgoal", "hidden": 3}),
             serde_json::json!({"type": "reward-shaping", "hidden": 3}),

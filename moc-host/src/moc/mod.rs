@@ -63,10 +63,12 @@ pub struct MocConfig {
     /// GAE lambda for the advantages handed to PPO-style objectives.
     pub gae_lambda: f32,
     /// Weight `w` of the shaping term, `F = w * sigmoid(mu Phi(s') - Phi(s))`, in `[0, w]`
-    /// within `[0, 1]` (default 0.005). A bonus of about `w / 2` arrives at every step, so with
-    /// `w` near 1 it outweighs a sparse terminal reward and teaches the agent not to finish
-    /// (measured on point-maze: success 0.0 with `w = 1` against 0.95 for plain PPO).
-    pub shaping_weight: f32,
+    /// within `[0, 1]`; default (`None`) `1 - gamma`. A bonus of about `w / 2` arrives at every
+    /// step and is worth `w / (2 (1 - gamma))` to an agent that bootstraps through time limits,
+    /// so a larger `w` outweighs a sparse terminal reward and teaches the agent not to finish
+    /// (measured on point-maze, gamma 0.9995: success 0.0 with `w = 1`, 0.1 with `w = 0.005`,
+    /// against 0.95 for plain PPO). `1 - gamma` keeps that worth below 1/2.
+    pub shaping_weight: Option<f32>,
     /// Gaussian exploration noise on generated goals and initial states, per episode, as a
     /// standard deviation in the box's `[-1, 1]` coordinates (0: the paper's deterministic
     /// curricula). The agent's context carries the noisy point it actually gets.
@@ -105,7 +107,7 @@ impl Default for MocConfig {
             outer_batch: 256,
             outer_steps: 1,
             gae_lambda: 0.95,
-            shaping_weight: 0.005,
+            shaping_weight: None,
             exploration_noise: 0.2,
             random_goal: false,
             random_initial_state: false,
@@ -204,6 +206,7 @@ pub struct MocCurriculum {
     rng: ChaCha8Rng,
     device: Device,
     outer_updates: u64,
+    shaping_weight: f32,
     /// Contexts handed out per copy since the last generation (with their noise).
     issued: Vec<Vec<Vec<f32>>>,
     /// Tasks of each copy the env rejected in a row (they widen the exploration noise).
@@ -302,10 +305,12 @@ impl MocCurriculum {
             }
             shapes.push(s);
         }
-        if !(0.0..=1.0).contains(&config.shaping_weight) {
+        let shaping_weight = config
+            .shaping_weight
+            .unwrap_or((1.0 - init.gamma).clamp(0.0, 1.0));
+        if !(0.0..=1.0).contains(&shaping_weight) {
             return Err(MocError::invalid(format!(
-                "moc.shaping_weight: {} is outside [0, 1]",
-                config.shaping_weight
+                "moc.shaping_weight: {shaping_weight} is outside [0, 1]"
             )));
         }
         let objective =
@@ -412,6 +417,7 @@ impl MocCurriculum {
             rng,
             device,
             outer_updates: 0,
+            shaping_weight,
             issued: vec![vec![]; n_envs],
             rejections: vec![0; n_envs],
         };
@@ -662,7 +668,7 @@ impl MocCurriculum {
         match self.modules[k].effect(&self.env, tensor2(y, 2, 1, &dev))? {
             ModuleEffect::Potential { phi, mu } => {
                 let p = to_vec(phi);
-                Ok(self.config.shaping_weight / (1.0 + (-(mu * p[1] - p[0])).exp()))
+                Ok(self.shaping_weight / (1.0 + (-(mu * p[1] - p[0])).exp()))
             }
             _ => Ok(0.0),
         }
@@ -736,7 +742,7 @@ impl MocCurriculum {
                     (
                         ModuleEffect::Potential { phi: p_s, mu },
                         ModuleEffect::Potential { phi: p_n, .. },
-                    ) => sigmoid(p_n * mu - p_s) * self.config.shaping_weight,
+                    ) => sigmoid(p_n * mu - p_s) * self.shaping_weight,
                     _ => Tensor::zeros([b], dev),
                 }
             }
