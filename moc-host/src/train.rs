@@ -422,8 +422,8 @@ fn train_inner(
     let n = spec.n_envs;
     let (od, ad) = (env_spec.observation.dim(), env_spec.action.dim());
 
-    let gamma = spec
-        .agent
+    // The agent's discount with its defaults filled (a manifest usually leaves it out).
+    let gamma = moc_api::registry::config_json(&*agent_cfg)?
         .get("gamma")
         .and_then(|g| g.as_f64())
         .unwrap_or(0.99) as f32;
