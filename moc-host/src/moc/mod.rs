@@ -1077,29 +1077,16 @@ impl Curriculum for MocCurriculum {
     fn evaluation_context(&self, task: &TaskSpec) -> Vec<f32> {
         // The evaluation task's own goal and start where a module would have set them; the
         // memory read and other contexts as copy 0 has them now.
-        let mut out = Vec::with_capacity(self.context_dim);
-        let mut at = 0;
-        for (k, part) in self.parts.iter().enumerate() {
-            if self.modules[k].input() == BaseInput::State {
-                continue;
-            }
-            let width = match part {
-                Part::Goal => self.env.goal.as_ref().map_or(0, |g| g.dim()),
-                Part::InitialState => self.env.initial_state.as_ref().map_or(0, |g| g.dim()),
-                Part::Memory { width, .. } => *width,
-                Part::Context(n) => *n,
-                Part::Potential => 0,
-            };
+        let mut out = self.current.context[0].clone();
+        for (part, range) in self.context_ranges() {
             let own = match part {
-                Part::Goal => task.goal.clone(),
-                Part::InitialState => task.initial_state.clone(),
+                Part::Goal => task.goal.as_ref(),
+                Part::InitialState => task.initial_state.as_ref(),
                 _ => None,
             };
-            match own {
-                Some(v) if v.len() == width => out.extend(v),
-                _ => out.extend_from_slice(&self.current.context[0][at..at + width]),
+            if let Some(v) = own.filter(|v| v.len() == range.len()) {
+                out[range].copy_from_slice(v);
             }
-            at += width;
         }
         out
     }

@@ -176,21 +176,7 @@ impl AlpGmmTeacher {
         match (&self.state.gmm, random) {
             (Some(g), false) => {
                 let alps: Vec<f64> = g.means.iter().map(|m| m[d].max(0.0)).collect();
-                let total: f64 = alps.iter().sum();
-                let j = if total > 0.0 {
-                    let mut u = rng.random::<f64>() * total;
-                    let mut pick = alps.len() - 1;
-                    for (j, a) in alps.iter().enumerate() {
-                        if u < *a {
-                            pick = j;
-                            break;
-                        }
-                        u -= a;
-                    }
-                    pick
-                } else {
-                    rng.random_range(0..alps.len())
-                };
+                let j = super::weighted_index(&alps, rng);
                 let mut x = g.sample_component(j, rng);
                 x.truncate(d);
                 x

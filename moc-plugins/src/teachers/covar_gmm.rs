@@ -177,21 +177,7 @@ impl CovarGmmTeacher {
         let random = bootstrapping || rng.random::<f64>() < self.config.random_task_ratio;
         match (&self.state.gmm, random) {
             (Some(g), false) => {
-                let total: f64 = lp.iter().sum();
-                let j = if total > 0.0 && total.is_finite() {
-                    let mut u = rng.random::<f64>() * total;
-                    let mut pick = lp.len() - 1;
-                    for (j, a) in lp.iter().enumerate() {
-                        if u < *a {
-                            pick = j;
-                            break;
-                        }
-                        u -= a;
-                    }
-                    pick
-                } else {
-                    rng.random_range(0..lp.len())
-                };
+                let j = super::weighted_index(&lp, rng);
                 let mut x = g.sample_component(j, rng);
                 x.truncate(d);
                 x

@@ -100,3 +100,20 @@ pub(crate) fn check_unit(teacher: &str, field: &str, v: f64) -> Result<()> {
     }
     Ok(())
 }
+
+/// An index drawn with probability proportional to `weights` (uniform when they sum to zero
+/// or are not finite).
+pub(crate) fn weighted_index(weights: &[f64], rng: &mut impl Rng) -> usize {
+    let total: f64 = weights.iter().sum();
+    if !(total > 0.0 && total.is_finite()) {
+        return rng.random_range(0..weights.len());
+    }
+    let mut u = rng.random::<f64>() * total;
+    for (j, w) in weights.iter().enumerate() {
+        if u < *w {
+            return j;
+        }
+        u -= w;
+    }
+    weights.len() - 1
+}
