@@ -149,8 +149,12 @@ pub trait Critic {
 
     /// Samples `a' ~ pi(. | s, c)` with the reparameterisation trick (so gradients flow into
     /// `context`) and returns `(a', log pi(a' | s, c))`, shapes `[B, act_dim]` and `[B]`.
-    fn sample_action(&self, obs: Tensor<2>, context: Tensor<2>, seed: u64)
-    -> (Tensor<2>, Tensor<1>);
+    fn sample_action(
+        &self,
+        obs: Tensor<2>,
+        context: Tensor<2>,
+        seed: u64,
+    ) -> (Tensor<2>, Tensor<1>);
 
     /// `V(s, c)` for a batch, `[B]`.
     fn value(&self, obs: Tensor<2>, context: Tensor<2>) -> Tensor<1>;

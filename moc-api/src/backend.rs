@@ -32,7 +32,12 @@ fn base_device() -> Device {
 
 /// A `[rows, cols]` tensor from row-major values.
 pub fn tensor2(values: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
-    assert_eq!(values.len(), rows * cols, "tensor2: {rows}x{cols} needs {} values", rows * cols);
+    assert_eq!(
+        values.len(),
+        rows * cols,
+        "tensor2: {rows}x{cols} needs {} values",
+        rows * cols
+    );
     Tensor::from_data(TensorData::new(values, [rows, cols]), device)
 }
 
@@ -69,7 +74,10 @@ pub fn uniform2(
 
 /// A `[n]` tensor drawn uniformly from `[-bound, bound]` with a seeded RNG.
 pub fn uniform1(rng: &mut impl Rng, n: usize, bound: f32, device: &Device) -> Tensor<1> {
-    tensor1((0..n).map(|_| rng.random_range(-bound..=bound)).collect(), device)
+    tensor1(
+        (0..n).map(|_| rng.random_range(-bound..=bound)).collect(),
+        device,
+    )
 }
 
 /// A linear layer `y = x W + b` with `W [d_in, d_out]` drawn like PyTorch's default

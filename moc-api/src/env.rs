@@ -204,9 +204,7 @@ impl VecEnv {
         if n == 0 {
             return Err(crate::MocError::invalid("VecEnv needs at least one copy"));
         }
-        let envs = (0..n)
-            .map(|_| config.build())
-            .collect::<Result<Vec<_>>>()?;
+        let envs = (0..n).map(|_| config.build()).collect::<Result<Vec<_>>>()?;
         let spec = envs[0].spec().clone();
         Ok(Self { envs, spec })
     }
@@ -218,7 +216,9 @@ impl VecEnv {
             .ok_or_else(|| crate::MocError::invalid("VecEnv needs at least one copy"))?;
         let spec = first.spec().clone();
         if envs.iter().any(|e| e.spec() != &spec) {
-            return Err(crate::MocError::invalid("VecEnv copies have different specs"));
+            return Err(crate::MocError::invalid(
+                "VecEnv copies have different specs",
+            ));
         }
         Ok(Self { envs, spec })
     }
@@ -246,7 +246,11 @@ impl VecEnv {
     /// Steps every copy with its slice of `actions` (`len() * action_dim` values, copy-major).
     pub fn step(&mut self, actions: &[f32]) -> Vec<Step> {
         let a = self.spec.action.dim();
-        assert_eq!(actions.len(), a * self.envs.len(), "VecEnv::step: action batch size");
+        assert_eq!(
+            actions.len(),
+            a * self.envs.len(),
+            "VecEnv::step: action batch size"
+        );
         self.envs
             .iter_mut()
             .zip(actions.chunks_exact(a))

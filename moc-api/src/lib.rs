@@ -8,6 +8,8 @@
 //! With `default-features = false` only the tensor-free part is built (spaces, env types,
 //! registry, native ABI): enough for a native plugin, without compiling burn.
 
+#![deny(missing_docs)]
+
 pub mod env;
 pub mod error;
 pub mod native;
@@ -24,7 +26,9 @@ pub mod curriculum;
 #[cfg(feature = "tensor")]
 pub mod testkit;
 
-pub use env::{EnvConfig, EnvSpec, Environment, Info, Layout, StateSnapshot, Step, TaskSpec, VecEnv};
+pub use env::{
+    EnvConfig, EnvSpec, Environment, Info, Layout, StateSnapshot, Step, TaskSpec, VecEnv,
+};
 pub use error::{MocError, Result};
 pub use registry::{PluginInfo, PluginKind};
 pub use space::BoxSpace;

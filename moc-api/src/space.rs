@@ -91,7 +91,13 @@ impl BoxSpace {
         self.low
             .iter()
             .zip(&self.high)
-            .map(|(l, h)| if l == h { *l } else { rng.random_range(*l..=*h) })
+            .map(|(l, h)| {
+                if l == h {
+                    *l
+                } else {
+                    rng.random_range(*l..=*h)
+                }
+            })
             .collect()
     }
 
@@ -115,7 +121,13 @@ impl BoxSpace {
     pub fn to_unit(&self, x: &[f32]) -> Vec<f32> {
         x.iter()
             .zip(self.low.iter().zip(&self.high))
-            .map(|(x, (l, h))| if h > l { 2.0 * (x - l) / (h - l) - 1.0 } else { 0.0 })
+            .map(|(x, (l, h))| {
+                if h > l {
+                    2.0 * (x - l) / (h - l) - 1.0
+                } else {
+                    0.0
+                }
+            })
             .collect()
     }
 
@@ -144,7 +156,10 @@ mod tests {
     fn check_names_field_and_bounds() {
         let b = BoxSpace::uniform(2, -1.0, 1.0);
         let err = b.check("task.goal", &[0.0, 2.0]).unwrap_err().to_string();
-        assert!(err.contains("task.goal[1]") && err.contains("[-1, 1]"), "{err}");
+        assert!(
+            err.contains("task.goal[1]") && err.contains("[-1, 1]"),
+            "{err}"
+        );
         assert!(b.check("g", &[0.0]).is_err());
         assert!(b.check("g", &[f32::NAN, 0.0]).is_err());
         assert!(b.check("g", &[1.0, -1.0]).is_ok());

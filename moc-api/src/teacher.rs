@@ -24,9 +24,9 @@ impl TaskTarget {
             Self::Goal => (&spec.goal, "goal"),
             Self::InitialState => (&spec.initial_state, "initial state"),
         };
-        space.as_ref().ok_or_else(|| {
-            MocError::invalid(format!("env `{}` has no settable {what}", spec.name))
-        })
+        space
+            .as_ref()
+            .ok_or_else(|| MocError::invalid(format!("env `{}` has no settable {what}", spec.name)))
     }
 
     /// A task that sets only this target to `x`.

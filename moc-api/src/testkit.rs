@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::{ActOutput, Agent, AgentConfig, AgentInit, Critic, LearnStats, Rollout};
 use crate::backend::Tensor;
-use crate::env::{EnvConfig, EnvSpec, Environment, Info, SnapshotRole, StateSnapshot, Step, TaskSpec};
+use crate::env::{
+    EnvConfig, EnvSpec, Environment, Info, SnapshotRole, StateSnapshot, Step, TaskSpec,
+};
 use crate::error::{MocError, Result};
 use crate::space::BoxSpace;
 use crate::teacher::{EpisodeOutcome, Teacher};
@@ -140,7 +142,11 @@ impl Environment for FakeEnv {
             .clone()
             .or(sampled.initial_state)
             .expect("fake env samples a start");
-        self.goal = task.goal.clone().or(sampled.goal).expect("fake env samples a goal");
+        self.goal = task
+            .goal
+            .clone()
+            .or(sampled.goal)
+            .expect("fake env samples a goal");
         self.t = 0;
         self.resets.push(task.clone());
         Ok(self.obs())
@@ -149,7 +155,10 @@ impl Environment for FakeEnv {
     fn step(&mut self, action: &[f32]) -> Step {
         self.total_steps += 1;
         if self.config.panic_at_step != 0 && self.total_steps == self.config.panic_at_step {
-            panic!("testkit/fake-env: panic_at_step {} reached", self.total_steps);
+            panic!(
+                "testkit/fake-env: panic_at_step {} reached",
+                self.total_steps
+            );
         }
         let a = self.spec.action.clip(action);
         for (p, a) in self.position.iter_mut().zip(&a) {
@@ -380,12 +389,19 @@ impl Critic for LinearCritic {
         Self::dot(obs, &self.w_s) + Self::dot(action, &self.w_a) + Self::dot(context, &self.w_c)
     }
 
-    fn sample_action(&self, obs: Tensor<2>, context: Tensor<2>, seed: u64) -> (Tensor<2>, Tensor<1>) {
+    fn sample_action(
+        &self,
+        obs: Tensor<2>,
+        context: Tensor<2>,
+        seed: u64,
+    ) -> (Tensor<2>, Tensor<1>) {
         let mean = self.mean(&obs, &context);
         let [b, ad] = mean.dims();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let eps = crate::backend::tensor2(
-            (0..b * ad).map(|_| rng.random::<f32>() * 2.0 - 1.0).collect(),
+            (0..b * ad)
+                .map(|_| rng.random::<f32>() * 2.0 - 1.0)
+                .collect(),
             b,
             ad,
             &obs.device(),
@@ -439,7 +455,11 @@ impl RecordingTeacher {
 impl Teacher for RecordingTeacher {
     fn propose(&mut self) -> TaskSpec {
         let task = TaskSpec::with_goal(self.space.sample(&mut self.rng));
-        self.recording.lock().expect("recording").proposed.push(task.clone());
+        self.recording
+            .lock()
+            .expect("recording")
+            .proposed
+            .push(task.clone());
         task
     }
 
@@ -481,7 +501,10 @@ mod tests {
         assert!(err.contains("task.goal[0]"), "{err}");
         let mut a = FakeEnv::new(FakeEnvConfig::default()).unwrap();
         let mut b = FakeEnv::new(FakeEnvConfig::default()).unwrap();
-        assert_eq!(a.reset(9, &TaskSpec::default()).unwrap(), b.reset(9, &TaskSpec::default()).unwrap());
+        assert_eq!(
+            a.reset(9, &TaskSpec::default()).unwrap(),
+            b.reset(9, &TaskSpec::default()).unwrap()
+        );
     }
 
     #[test]
@@ -496,7 +519,13 @@ mod tests {
         let mut agent = FakeAgent::new(FakeAgentConfig::default(), init);
         let mut env = FakeEnv::new(FakeEnvConfig::default()).unwrap();
         let mut obs = env
-            .reset(0, &TaskSpec { initial_state: Some(vec![-0.5, -0.5]), goal: Some(vec![0.5, 0.5]) })
+            .reset(
+                0,
+                &TaskSpec {
+                    initial_state: Some(vec![-0.5, -0.5]),
+                    goal: Some(vec![0.5, 0.5]),
+                },
+            )
             .unwrap();
         let mut solved = false;
         for _ in 0..20 {

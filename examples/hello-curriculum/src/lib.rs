@@ -21,7 +21,10 @@ pub struct HelloConfig {
 
 impl Default for HelloConfig {
     fn default() -> Self {
-        Self { width: 2, hidden: 8 }
+        Self {
+            width: 2,
+            hidden: 8,
+        }
     }
 }
 

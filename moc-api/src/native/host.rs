@@ -100,7 +100,9 @@ pub fn load_plugin(path: &Path) -> Result<Vec<PluginInfo>> {
     let mut infos = Vec::new();
     for vt in pending.vtables {
         // SAFETY: static NUL-terminated strings by contract.
-        let name = unsafe { CStr::from_ptr(vt.name) }.to_string_lossy().into_owned();
+        let name = unsafe { CStr::from_ptr(vt.name) }
+            .to_string_lossy()
+            .into_owned();
         let description = unsafe { CStr::from_ptr(vt.description) }
             .to_string_lossy()
             .into_owned();
@@ -126,16 +128,21 @@ pub fn load_plugin(path: &Path) -> Result<Vec<PluginInfo>> {
             source: PluginSource::Native(shown.clone()),
         };
         if crate::registry::names(PluginKind::CurriculumModule).contains(&name) {
-            return Err(fail(format!("curriculum-module `{name}` is already registered")));
+            return Err(fail(format!(
+                "curriculum-module `{name}` is already registered"
+            )));
         }
-        NATIVE.write().expect("native registry lock").push(NativeEntry {
-            info: info.clone(),
-            module: Some(NativeModuleFactory {
-                vtable: vt,
-                library: library.clone(),
-                path: shown.clone(),
-            }),
-        });
+        NATIVE
+            .write()
+            .expect("native registry lock")
+            .push(NativeEntry {
+                info: info.clone(),
+                module: Some(NativeModuleFactory {
+                    vtable: vt,
+                    library: library.clone(),
+                    path: shown.clone(),
+                }),
+            });
         infos.push(info);
     }
     LIBRARIES.lock().expect("library list lock").push(library);
@@ -240,7 +247,13 @@ impl NativeModuleInstance {
             mu: 0.0,
         };
         let mut err = RawString::empty();
-        let code = (vt.shape)(self.handle, bytes.as_ptr(), bytes.len(), &mut shape, &mut err);
+        let code = (vt.shape)(
+            self.handle,
+            bytes.as_ptr(),
+            bytes.len(),
+            &mut shape,
+            &mut err,
+        );
         let msg = take_string(vt, err);
         if code != 0 {
             return Err(MocError::plugin(format!(
