@@ -47,6 +47,14 @@ pub fn tensor1(values: Vec<f32>, device: &Device) -> Tensor<1> {
     Tensor::from_data(TensorData::new(values, [n]), device)
 }
 
+/// Maps `u` in `[-1, 1]^n` onto a bounded box, `centre + half_width * u` (the tensor form of
+/// [`crate::BoxSpace::from_unit`]; differentiable in `u`).
+pub fn unit_to_box(u: Tensor<1>, space: &crate::BoxSpace) -> Tensor<1> {
+    let device = u.device();
+    let (centre, half) = space.centre_and_half_width();
+    u * tensor1(half, &device) + tensor1(centre, &device)
+}
+
 /// The values of a float tensor, row-major.
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()

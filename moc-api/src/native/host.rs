@@ -273,15 +273,6 @@ fn squash(y: Tensor<2>, s: NativeSquash) -> Tensor<2> {
     }
 }
 
-/// `low + (u + 1) / 2 * (high - low)` on tensors (differentiable in `u`).
-pub fn rescale_unit(u: Tensor<1>, space: &crate::space::BoxSpace) -> Tensor<1> {
-    let device = u.device();
-    let (centre, half) = space.centre_and_half_width();
-    let centre = crate::backend::tensor1(centre, &device);
-    let half = crate::backend::tensor1(half, &device);
-    u * half + centre
-}
-
 impl CurriculumModule for NativeModuleInstance {
     fn role(&self) -> &str {
         &self.role
@@ -308,11 +299,14 @@ impl CurriculumModule for NativeModuleInstance {
             NativeEffect::Context => ModuleEffect::Context(row(y)),
             NativeEffect::Goal => {
                 let space = crate::teacher::TaskTarget::Goal.space(env)?;
-                ModuleEffect::Goal(rescale_unit(row(y).clamp(-1.0, 1.0), space))
+                ModuleEffect::Goal(crate::backend::unit_to_box(row(y).clamp(-1.0, 1.0), space))
             }
             NativeEffect::InitialState => {
                 let space = crate::teacher::TaskTarget::InitialState.space(env)?;
-                ModuleEffect::InitialState(rescale_unit(row(y).clamp(-1.0, 1.0), space))
+                ModuleEffect::InitialState(crate::backend::unit_to_box(
+                    row(y).clamp(-1.0, 1.0),
+                    space,
+                ))
             }
             NativeEffect::Potential => ModuleEffect::Potential {
                 phi: {

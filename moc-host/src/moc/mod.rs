@@ -152,6 +152,20 @@ enum Part {
     Potential,
 }
 
+impl Part {
+    /// How many context values the part contributes (a potential contributes none: it enters
+    /// through the shaping term).
+    fn context_width(&self, env: &EnvSpec) -> usize {
+        match self {
+            Part::Goal => env.goal.as_ref().map_or(0, |g| g.dim()),
+            Part::InitialState => env.initial_state.as_ref().map_or(0, |g| g.dim()),
+            Part::Memory { width, .. } => *width,
+            Part::Context(n) => *n,
+            Part::Potential => 0,
+        }
+    }
+}
+
 enum Generator {
     Hyper(Box<HyperRnn>),
     Independent(IndependentParams),
@@ -349,23 +363,11 @@ impl MocCurriculum {
         };
         // Dry run to learn each module's effect kind (and so the context layout).
         let dry_parts = Self::dry_parts(&modules, &shapes, &env, &device)?;
-        let mut context_dim = 0;
-        let (mut goals, mut inits, mut potentials) = (0, 0, 0);
-        for p in &dry_parts {
-            match p {
-                Part::Goal => {
-                    goals += 1;
-                    context_dim += env.goal.as_ref().map_or(0, |g| g.dim());
-                }
-                Part::InitialState => {
-                    inits += 1;
-                    context_dim += env.initial_state.as_ref().map_or(0, |g| g.dim());
-                }
-                Part::Memory { width, .. } => context_dim += width,
-                Part::Context(n) => context_dim += n,
-                Part::Potential => potentials += 1,
-            }
-        }
+        let context_dim = dry_parts.iter().map(|p| p.context_width(&env)).sum();
+        let count = |want: fn(&Part) -> bool| dry_parts.iter().filter(|p| want(p)).count();
+        let goals = count(|p| *p == Part::Goal);
+        let inits = count(|p| *p == Part::InitialState);
+        let potentials = count(|p| *p == Part::Potential);
         if goals > 1 || inits > 1 || potentials > 1 {
             return Err(MocError::invalid(
                 "moc.modules: at most one goal, one initial-state and one potential module",
@@ -587,13 +589,7 @@ impl MocCurriculum {
             if self.modules[k].input() == BaseInput::State {
                 continue;
             }
-            let width = match part {
-                Part::Goal => self.env.goal.as_ref().map_or(0, |g| g.dim()),
-                Part::InitialState => self.env.initial_state.as_ref().map_or(0, |g| g.dim()),
-                Part::Memory { width, .. } => *width,
-                Part::Context(n) => *n,
-                Part::Potential => 0,
-            };
+            let width = part.context_width(&self.env);
             out.push((*part, at..at + width));
             at += width;
         }

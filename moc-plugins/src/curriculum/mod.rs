@@ -8,7 +8,7 @@ pub mod objectives;
 pub mod reward_shaping;
 pub mod subgoal;
 
-use moc_api::backend::{Tensor, tensor1};
+use moc_api::backend::{Tensor, unit_to_box};
 use moc_api::{
     BaseRnnShape, BoxSpace, CurriculumModule, EnvSpec, ModuleEffect, Result, TaskTarget,
 };
@@ -21,10 +21,8 @@ pub fn squash_into(space: &BoxSpace, y: Tensor<2>) -> Result<Tensor<1>> {
             "curriculum target box must be bounded",
         ));
     }
-    let device = y.device();
     let u = y.slice(0..1).squeeze_dim::<1>(0).tanh();
-    let (centre, half) = space.centre_and_half_width();
-    Ok(u * tensor1(half, &device) + tensor1(centre, &device))
+    Ok(unit_to_box(u, space))
 }
 
 /// A module whose Base-RNN emits a point of one of the env's task boxes (the initial-state and

@@ -176,10 +176,7 @@ impl AlpGmmTeacher {
         match (&self.state.gmm, random) {
             (Some(g), false) => {
                 let alps: Vec<f64> = g.means.iter().map(|m| m[d].max(0.0)).collect();
-                let j = super::weighted_index(&alps, rng);
-                let mut x = g.sample_component(j, rng);
-                x.truncate(d);
-                x
+                super::sample_gmm_task(g, &alps, d, rng)
             }
             _ => (0..d).map(|_| rng.random::<f64>()).collect(),
         }

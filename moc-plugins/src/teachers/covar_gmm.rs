@@ -176,12 +176,7 @@ impl CovarGmmTeacher {
         let rng = &mut self.state.rng;
         let random = bootstrapping || rng.random::<f64>() < self.config.random_task_ratio;
         match (&self.state.gmm, random) {
-            (Some(g), false) => {
-                let j = super::weighted_index(&lp, rng);
-                let mut x = g.sample_component(j, rng);
-                x.truncate(d);
-                x
-            }
+            (Some(g), false) => super::sample_gmm_task(g, &lp, d, rng),
             _ => (0..d).map(|_| rng.random::<f64>()).collect(),
         }
     }

@@ -117,3 +117,17 @@ pub(crate) fn weighted_index(weights: &[f64], rng: &mut impl Rng) -> usize {
     }
     weights.len() - 1
 }
+
+/// A task in `[0, 1]^d` from a mixture fitted on `(task, extra...)` rows: a component drawn
+/// in proportion to `weights`, sampled, and cut to the task's `d` dimensions.
+pub(crate) fn sample_gmm_task(
+    gmm: &gmm::Gmm,
+    weights: &[f64],
+    d: usize,
+    rng: &mut impl Rng,
+) -> Vec<f64> {
+    let j = weighted_index(weights, rng);
+    let mut x = gmm.sample_component(j, rng);
+    x.truncate(d);
+    x
+}
