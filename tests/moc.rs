@@ -102,7 +102,7 @@ fn inner_loop(
         for e in 0..N_ENVS {
             let out = agent.act(&obs[e], &plans[e].context, false);
             let s = envs[e].step(&out.actions);
-            let f = moc.shaping(e, &obs[e], &s.obs);
+            let f = moc.shaping(e, &obs[e], &s.obs).unwrap();
             r.obs.extend(&obs[e]);
             r.contexts.extend(&plans[e].context);
             r.actions.extend(&out.actions);
@@ -277,7 +277,7 @@ fn each_curriculum_reaches_the_environment() {
     let plan = moc.begin_episode(0).unwrap();
     let obs = env.reset(0, &plan.task).unwrap();
     let s = env.step(&[0.5, -0.5]);
-    let f = moc.shaping(0, &obs, &s.obs);
+    let f = moc.shaping(0, &obs, &s.obs).unwrap();
     assert!((0.0..=1.0).contains(&f) && f != 0.0, "F = {f}");
     assert_eq!(rollout.rewards.len(), 25 * N_ENVS);
 }

@@ -189,9 +189,9 @@ pub trait Curriculum: Send {
 
     /// The shaping term added to the env reward for the transition `obs -> next_obs` of copy
     /// `env_index` (0 when the curriculum does not shape).
-    fn shaping(&mut self, env_index: usize, obs: &[f32], next_obs: &[f32]) -> f32 {
+    fn shaping(&mut self, env_index: usize, obs: &[f32], next_obs: &[f32]) -> Result<f32> {
         let _ = (env_index, obs, next_obs);
-        0.0
+        Ok(0.0)
     }
 
     /// The context the agent acts on when evaluated on `task` (a task of the env's own

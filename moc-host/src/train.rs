@@ -586,7 +586,9 @@ fn train_inner(
                         env_steps
                     );
                 }
-                let shaping = curriculum.shaping(e, &slot.obs, &st.obs);
+                let shaping = curriculum
+                    .shaping(e, &slot.obs, &st.obs)
+                    .with_context(|| format!("curriculum shaping (env copy {e})"))?;
                 let row = rollout.rewards.len();
                 rollout.obs.extend_from_slice(&slot.obs);
                 rollout.contexts.extend_from_slice(&slot.plan.context);

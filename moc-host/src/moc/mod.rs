@@ -969,14 +969,23 @@ impl MocCurriculum {
             ));
         }
         self.set_parameters(&params);
-        if let Ok(mem) = serde_json::from_value::<Vec<Vec<f32>>>(state["memory"].clone()) {
-            for (e, m) in self.carried.memory.iter_mut().enumerate() {
-                let src = &mem[e.min(mem.len().saturating_sub(1))];
-                let [k, w] = m.dims();
-                if src.len() == k * w {
-                    *m = tensor2(src.clone(), k, w, &self.device);
-                }
+        let mem: Vec<Vec<f32>> = serde_json::from_value(state["memory"].clone())
+            .map_err(|e| MocError::invalid(format!("memory: {e}")))?;
+        // Memories are per env copy; a run with more copies than the saved one reuses the last.
+        for (e, m) in self.carried.memory.iter_mut().enumerate() {
+            let Some(src) = mem.get(e.min(mem.len().saturating_sub(1))) else {
+                return Err(MocError::invalid(
+                    "saved memory is empty but this run has one",
+                ));
+            };
+            let [k, w] = m.dims();
+            if src.len() != k * w {
+                return Err(MocError::invalid(format!(
+                    "saved memory has {} values, this run's is {k} x {w}",
+                    src.len()
+                )));
             }
+            *m = tensor2(src.clone(), k, w, &self.device);
         }
         Ok(())
     }
@@ -1087,9 +1096,8 @@ impl Curriculum for MocCurriculum {
         out
     }
 
-    fn shaping(&mut self, env_index: usize, obs: &[f32], next_obs: &[f32]) -> f32 {
+    fn shaping(&mut self, env_index: usize, obs: &[f32], next_obs: &[f32]) -> Result<f32> {
         self.shaping_value(env_index % self.n_envs, obs, next_obs)
-            .unwrap_or(0.0)
     }
 
     fn end_episode(&mut self, env_index: usize, _plan: &EpisodePlan, outcome: &EpisodeOutcome) {
