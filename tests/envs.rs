@@ -57,7 +57,7 @@ fn dimensions() {
             obs,
             "{name}"
         );
-        assert_eq!(env.step(&vec![0.0; act]).obs.len(), obs, "{name}");
+        assert_eq!(env.step(&vec![0.0; act]).unwrap().obs.len(), obs, "{name}");
     }
     let spec = build("trifinger/pushing").spec().clone();
     assert_eq!(spec.episode_length, 250);
@@ -77,7 +77,7 @@ fn trajectory(name: &str, seed: u64, steps: usize) -> Vec<u32> {
         .collect();
     for _ in 0..steps {
         let a = random_action(&mut rng, env.as_ref());
-        let s = env.step(&a);
+        let s = env.step(&a).unwrap();
         out.extend(s.obs.iter().map(|x| x.to_bits()));
         out.push(s.reward.to_bits());
         if s.done() {
@@ -129,7 +129,7 @@ fn robustness(name: &str, random_steps: usize, extreme_steps: usize) {
             let s = env.spec().action.high[0];
             extreme.iter().map(|x| x * s).collect()
         };
-        let s = env.step(&a);
+        let s = env.step(&a).unwrap();
         assert!(
             s.obs.iter().all(|x| x.is_finite()) && s.reward.is_finite(),
             "{name}: non-finite at step {t}"
@@ -357,7 +357,7 @@ fn scripted_reaching_succeeds() {
         let a = env.action_for(&q);
         let mut frac = 0.0;
         for _ in 0..50 {
-            frac = env.step(&a).info.fractional_success;
+            frac = env.step(&a).unwrap().info.fractional_success;
         }
         wins += (frac > 0.9) as usize;
     }
@@ -419,7 +419,7 @@ fn scripted_push_moves_cube_halfway() {
                 q[3 * f..3 * f + 3].copy_from_slice(&j);
             }
             let a = env.action_for(&q);
-            env.step(&a);
+            env.step(&a).unwrap();
             if std::env::var("PUSH_DEBUG").is_ok() && t % 20 == 0 {
                 eprintln!(
                     "trial {trial} t {t} f {f} tip {:?} target {target:?} block {p:?}",

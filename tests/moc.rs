@@ -93,7 +93,7 @@ fn inner_loop(
     let mut obs = Vec::new();
     let mut returns = [0.0; N_ENVS];
     for (e, env) in envs.iter_mut().enumerate() {
-        let plan = moc.begin_episode(e).unwrap();
+        let plan = moc.begin_episode(e, &moc_api::TaskSpec::default()).unwrap();
         obs.push(env.reset(e as u64, &plan.task).unwrap());
         plans.push(plan);
     }
@@ -101,14 +101,16 @@ fn inner_loop(
     for t in 0..steps {
         for e in 0..N_ENVS {
             let out = agent.act(&obs[e], &plans[e].context, false);
-            let s = envs[e].step(&out.actions);
-            let f = moc.shaping(e, &obs[e], &s.obs).unwrap();
+            let s = envs[e].step(&out.actions).unwrap();
+            let f = moc.shaping(e, &obs[e], &s.obs, s.terminated).unwrap();
             r.obs.extend(&obs[e]);
             r.contexts.extend(&plans[e].context);
             r.actions.extend(&out.actions);
             r.log_probs.push(out.log_probs[0]);
             r.values.push(0.0);
             r.rewards.push(s.reward + f);
+            r.shaping.push(f);
+            r.tags.push(plans[e].tag);
             r.terminated.push(s.terminated);
             r.truncated.push(s.truncated);
             r.truncation_values.push(0.0);
@@ -126,7 +128,7 @@ fn inner_loop(
                 };
                 moc.end_episode(e, &plans[e], &outcome);
                 returns[e] = 0.0;
-                plans[e] = moc.begin_episode(e).unwrap();
+                plans[e] = moc.begin_episode(e, &moc_api::TaskSpec::default()).unwrap();
                 obs[e] = envs[e].reset(100 + t as u64, &plans[e].task).unwrap();
             }
         }
@@ -261,7 +263,7 @@ fn each_curriculum_reaches_the_environment() {
     let mut agent = agent(moc.context_dim());
     let goal_space = env_spec().goal.unwrap();
     for e in 0..N_ENVS {
-        let plan = moc.begin_episode(e).unwrap();
+        let plan = moc.begin_episode(e, &moc_api::TaskSpec::default()).unwrap();
         let mut env = FakeEnv::new(FakeEnvConfig::default()).unwrap();
         env.reset(0, &plan.task).unwrap();
         // Reset state = generated initial state; env goal = generated subgoal.
@@ -274,10 +276,10 @@ fn each_curriculum_reaches_the_environment() {
     // Every step's reward = env reward + F with F in [0, 1].
     let (rollout, _) = inner_loop(&mut moc, &mut agent, 25);
     let mut env = FakeEnv::new(FakeEnvConfig::default()).unwrap();
-    let plan = moc.begin_episode(0).unwrap();
+    let plan = moc.begin_episode(0, &moc_api::TaskSpec::default()).unwrap();
     let obs = env.reset(0, &plan.task).unwrap();
-    let s = env.step(&[0.5, -0.5]);
-    let f = moc.shaping(0, &obs, &s.obs).unwrap();
+    let s = env.step(&[0.5, -0.5]).unwrap();
+    let f = moc.shaping(0, &obs, &s.obs, s.terminated).unwrap();
     assert!((0.0..=1.0).contains(&f) && f != 0.0, "F = {f}");
     assert_eq!(rollout.rewards.len(), 25 * N_ENVS);
 }
@@ -464,7 +466,7 @@ fn exploration_noise_moves_the_task_and_the_context_tells_the_agent_the_truth() 
         ..MocConfig::default()
     });
     let goal_space = env_spec().goal.unwrap();
-    let plan = moc.begin_episode(0).unwrap();
+    let plan = moc.begin_episode(0, &moc_api::TaskSpec::default()).unwrap();
     let goal = plan.task.goal.clone().unwrap();
     assert!(goal_space.contains(&goal));
     assert_ne!(

@@ -3,7 +3,7 @@
 use std::process::Command;
 
 use moc_api::registry::{PluginKind, typed_config};
-use moc_api::{EnvSpec, TaskSpec, Teacher, TeacherConfig};
+use moc_api::{TaskSpec, Teacher, TeacherConfig};
 use moc_integration_tests::{moc_bin, plugin_lib};
 use serde::{Deserialize, Serialize};
 
@@ -43,7 +43,7 @@ impl Teacher for EchoTeacher {
 
 #[typetag::serde(name = "test/echo")]
 impl TeacherConfig for EchoTeacherConfig {
-    fn build(&self, _env: &EnvSpec, _seed: u64) -> moc_api::Result<Box<dyn Teacher>> {
+    fn build(&self, _init: &moc_api::TeacherInit) -> moc_api::Result<Box<dyn Teacher>> {
         Ok(Box::new(EchoTeacher(self.goal.clone())))
     }
 }
@@ -87,7 +87,12 @@ fn compiled_in_plugin_is_found_and_its_config_round_trips_with_defaults() {
 
     // And it builds a working teacher.
     let env = moc_api::testkit::FakeEnv::new(Default::default()).unwrap();
-    let mut teacher = config.build(moc_api::Environment::spec(&env), 0).unwrap();
+    let mut teacher = config
+        .build(&moc_api::TeacherInit::new(
+            moc_api::Environment::spec(&env).clone(),
+            0,
+        ))
+        .unwrap();
     assert_eq!(teacher.propose().goal, Some(vec![0.25, 0.75]));
 }
 

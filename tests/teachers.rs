@@ -5,6 +5,7 @@ use moc_api::rand_chacha::ChaCha8Rng;
 use moc_api::registry::typed_config;
 use moc_api::{
     BoxSpace, EnvSpec, EpisodeOutcome, PluginKind, TaskSpec, TaskTarget, Teacher, TeacherConfig,
+    TeacherInit,
 };
 use serde_json::json;
 
@@ -27,7 +28,9 @@ fn config(spec: serde_json::Value) -> Box<dyn TeacherConfig> {
 }
 
 fn build(spec: serde_json::Value, seed: u64) -> Box<dyn Teacher> {
-    config(spec).build(&env(), seed).expect("teacher builds")
+    config(spec)
+        .build(&TeacherInit::new(env(), seed))
+        .expect("teacher builds")
 }
 
 /// The task vector of the teacher's target.
@@ -132,14 +135,16 @@ fn proposals_inside_bounds_same_seed_same_sequence_and_checkpoints_resume() {
 
 #[test]
 fn fixed_rejects_a_task_outside_the_box_naming_field_and_bounds() {
-    let err = match config(json!({"type": "fixed", "task": [0.0, 5.0]})).build(&env(), 0) {
+    let err = match config(json!({"type": "fixed", "task": [0.0, 5.0]}))
+        .build(&TeacherInit::new(env(), 0))
+    {
         Ok(_) => panic!("a task outside the box must be rejected"),
         Err(e) => e.to_string(),
     };
     assert!(err.contains("task[1]") && err.contains("[0, 4]"), "{err}");
     assert!(
         config(json!({"type": "fixed", "task": [0.0]}))
-            .build(&env(), 0)
+            .build(&TeacherInit::new(env(), 0))
             .is_err()
     );
     let unknown = typed_config::<dyn TeacherConfig>(
@@ -237,7 +242,7 @@ fn gan_band_share(spec: serde_json::Value, updates: usize) -> (f64, f64) {
     let e = env();
     let space = e.goal.clone().unwrap();
     let config = config(spec.clone());
-    let mut teacher = config.build(&e, 21).unwrap();
+    let mut teacher = config.build(&TeacherInit::new(e.clone(), 21)).unwrap();
     let settings: serde_json::Value = serde_json::to_value(&config).unwrap();
     let per_update = settings["update_size"].as_u64().unwrap() as usize
         * settings["n_rollouts"].as_u64().unwrap() as usize;

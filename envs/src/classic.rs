@@ -117,13 +117,9 @@ impl Environment for Pendulum {
         Ok(self.obs())
     }
 
-    fn step(&mut self, action: &[f32]) -> Step {
-        let u = action.first().copied().unwrap_or(0.0) as f64;
-        let u = if u.is_nan() {
-            0.0
-        } else {
-            u.clamp(-MAX_TORQUE, MAX_TORQUE)
-        };
+    fn step(&mut self, action: &[f32]) -> Result<Step> {
+        self.spec.check_action(action)?;
+        let u = (action[0] as f64).clamp(-MAX_TORQUE, MAX_TORQUE);
         let (th, thdot) = (self.th, self.thdot);
         let costs = angle_normalize(th).powi(2) + 0.1 * thdot * thdot + 0.001 * u * u;
         let newthdot = (thdot + (3.0 * G / (2.0 * L) * th.sin() + 3.0 / (M * L * L) * u) * DT)
@@ -132,7 +128,7 @@ impl Environment for Pendulum {
         self.thdot = newthdot;
         self.t += 1;
         let upright = (1.0 - angle_normalize(self.th).abs() / PI) as f32;
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward: -costs as f32,
             terminated: false,
@@ -143,7 +139,7 @@ impl Environment for Pendulum {
                 achieved_goal: vec![],
                 desired_goal: vec![],
             },
-        }
+        })
     }
 
     fn sample_task(&self, rng: &mut dyn RngCore) -> TaskSpec {
@@ -171,7 +167,7 @@ mod tests {
         let mut env = Pendulum::new(PendulumConfig::default()).unwrap();
         env.reset(0, &TaskSpec::with_initial_state(vec![1.0, 0.5]))
             .unwrap();
-        let s = env.step(&[5.0]); // clipped to 2
+        let s = env.step(&[5.0]).unwrap(); // clipped to 2
         let (th, thdot) = (1.0f32 as f64, 0.5f32 as f64);
         let cost = th * th + 0.1 * thdot * thdot + 0.001 * 4.0;
         let nd = thdot + (15.0 * th.sin() + 3.0 * 2.0) * 0.05;
@@ -187,9 +183,10 @@ mod tests {
         );
         assert!((angle_normalize(3.0 * PI) + PI).abs() < 1e-12);
         for _ in 0..198 {
-            assert!(!env.step(&[0.0]).done());
+            assert!(!env.step(&[0.0]).unwrap().done());
         }
-        assert!(env.step(&[0.0]).truncated);
+        assert!(env.step(&[0.0]).unwrap().truncated);
+        assert!(env.step(&[f32::NAN]).is_err());
         assert!(
             env.reset(0, &TaskSpec::with_initial_state(vec![0.0, 2.0]))
                 .is_err()

@@ -218,12 +218,11 @@ impl Environment for PointMaze {
         Ok(self.obs())
     }
 
-    fn step(&mut self, action: &[f32]) -> Step {
+    fn step(&mut self, action: &[f32]) -> Result<Step> {
+        self.spec.check_action(action)?;
         let (s, acc) = (self.config.max_speed, self.config.max_accel);
-        for i in 0..2 {
-            let a = action.get(i).copied().unwrap_or(0.0);
-            let a = if a.is_nan() { 0.0 } else { a.clamp(-1.0, 1.0) };
-            self.vel[i] = (self.vel[i] + a * acc * DT).clamp(-s, s);
+        for (v, a) in self.vel.iter_mut().zip(action) {
+            *v = (*v + a.clamp(-1.0, 1.0) * acc * DT).clamp(-s, s);
         }
         // Move one axis at a time; a blocked axis loses its velocity (inelastic wall).
         for i in 0..2 {
@@ -239,7 +238,7 @@ impl Environment for PointMaze {
         let (dx, dy) = (self.pos[0] - self.goal[0], self.pos[1] - self.goal[1]);
         let d = (dx * dx + dy * dy).sqrt();
         let success = d <= self.config.goal_radius;
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward: if success { 1.0 } else { 0.0 },
             terminated: success,
@@ -250,7 +249,7 @@ impl Environment for PointMaze {
                 achieved_goal: self.pos.to_vec(),
                 desired_goal: self.goal.to_vec(),
             },
-        }
+        })
     }
 
     fn sample_task(&self, rng: &mut dyn RngCore) -> TaskSpec {
@@ -297,7 +296,7 @@ mod tests {
         let mut reached = false;
         for _ in 0..100 {
             let a = scripted(&env, env.position(), env.goal());
-            let s = env.step(&a);
+            let s = env.step(&a).unwrap();
             if s.terminated {
                 reached = s.info.success && s.reward == 1.0;
                 break;
@@ -315,7 +314,7 @@ mod tests {
         let mut env = PointMaze::new(PointMazeConfig::default()).unwrap();
         env.reset(0, &TaskSpec::with_goal(vec![2.5, 2.5])).unwrap();
         for _ in 0..50 {
-            env.step(&[0.0, 1.0]); // straight up into the bar
+            env.step(&[0.0, 1.0]).unwrap(); // straight up into the bar
             assert!(env.position()[1] <= 1.0);
         }
         let e = env

@@ -58,8 +58,14 @@ pub struct Rollout {
     pub log_probs: Vec<f32>,
     /// `V(s_t, c_t)` at collection time.
     pub values: Vec<f32>,
-    /// Rewards `r_t` (environment reward plus any curriculum shaping).
+    /// Rewards `r_t` the agent learns from: environment reward plus the curriculum's shaping
+    /// `F(s_t, s_{t+1})`.
     pub rewards: Vec<f32>,
+    /// The curriculum's shaping `F(s_t, s_{t+1})` included in `rewards[t]` (0 without
+    /// shaping), so `rewards - shaping` is the environment reward.
+    pub shaping: Vec<f32>,
+    /// [`crate::EpisodePlan::tag`] of the episode each transition belongs to.
+    pub tags: Vec<u64>,
     /// The episode ended in a terminal state after step `t`.
     pub terminated: Vec<bool>,
     /// The episode was truncated after step `t`.
@@ -95,6 +101,8 @@ impl Rollout {
             log_probs: Vec::with_capacity(n),
             values: Vec::with_capacity(n),
             rewards: Vec::with_capacity(n),
+            shaping: Vec::with_capacity(n),
+            tags: Vec::with_capacity(n),
             terminated: Vec::with_capacity(n),
             truncated: Vec::with_capacity(n),
             truncation_values: Vec::with_capacity(n),
@@ -123,15 +131,84 @@ impl Rollout {
             &mut self.log_probs,
             &mut self.values,
             &mut self.rewards,
+            &mut self.shaping,
             &mut self.truncation_values,
             &mut self.next_obs,
             &mut self.last_values,
         ] {
             v.clear();
         }
+        self.tags.clear();
         self.terminated.clear();
         self.truncated.clear();
     }
+
+    /// GAE(lambda) advantages and returns of this rollout (see [`gae`]).
+    pub fn gae(&self, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>) {
+        gae(
+            &self.rewards,
+            &self.values,
+            &self.terminated,
+            &self.truncated,
+            &self.truncation_values,
+            &self.last_values,
+            self.n_envs,
+            gamma,
+            lambda,
+        )
+    }
+}
+
+/// GAE(lambda) over a time-major rollout (`index = t * n_envs + env`).
+///
+/// * `terminated[i]`: no bootstrap after step `i` (`V(s_{t+1}) := 0`), recursion cut.
+/// * `truncated[i]` (and not terminated): bootstrap with `truncation_values[i]` (the value of
+///   the true final observation), recursion cut (the next row is a new episode).
+/// * otherwise bootstrap with `V(s_{t+1})` of the next row, or `last_values` after the last step.
+///
+/// Returns `(advantages A_t, returns R_t = A_t + V(s_t))`.
+#[allow(clippy::too_many_arguments)]
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    terminated: &[bool],
+    truncated: &[bool],
+    truncation_values: &[f32],
+    last_values: &[f32],
+    n_envs: usize,
+    gamma: f32,
+    lambda: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let n = rewards.len();
+    assert!(
+        n_envs > 0 && n.is_multiple_of(n_envs),
+        "gae: rollout size {n} vs n_envs {n_envs}"
+    );
+    let n_steps = n / n_envs;
+    let mut adv = vec![0.0f32; n];
+    #[allow(clippy::needless_range_loop)] // e indexes the interleaved rows, not just last_values
+    for e in 0..n_envs {
+        let mut next_adv = 0.0f32; // A_{t+1}
+        for t in (0..n_steps).rev() {
+            let i = t * n_envs + e;
+            let (delta, carry) = if terminated[i] {
+                (rewards[i] - values[i], 0.0)
+            } else if truncated[i] {
+                (rewards[i] + gamma * truncation_values[i] - values[i], 0.0)
+            } else {
+                let v_next = if t + 1 == n_steps {
+                    last_values[e]
+                } else {
+                    values[i + n_envs]
+                };
+                (rewards[i] + gamma * v_next - values[i], 1.0)
+            };
+            next_adv = delta + gamma * lambda * carry * next_adv;
+            adv[i] = next_adv;
+        }
+    }
+    let returns = adv.iter().zip(values).map(|(a, v)| a + v).collect();
+    (adv, returns)
 }
 
 /// Named scalar metrics of one update (losses, KL, clip fraction, ...).

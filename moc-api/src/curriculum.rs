@@ -160,6 +160,11 @@ pub struct EpisodePlan {
     pub task: TaskSpec,
     /// The curriculum context the agent acts on during the episode.
     pub context: Vec<f32>,
+    /// Which generation of the curriculum issued this plan (e.g. MOC's outer episode). The
+    /// trainer copies it into [`Rollout::tags`] for every transition of the episode, so a
+    /// curriculum finds the transitions that ran under its current curricula by an integer
+    /// compare. Curricula without generations leave it 0.
+    pub tag: u64,
 }
 
 /// What a curriculum needs to know about the run it drives.
@@ -184,13 +189,24 @@ pub trait Curriculum: Send {
     /// Size of the context vector the agent is conditioned on.
     fn context_dim(&self) -> usize;
 
-    /// Plans the next episode of copy `env_index`.
-    fn begin_episode(&mut self, env_index: usize) -> Result<EpisodePlan>;
+    /// Plans the next episode of copy `env_index`. `target` is a task the trainer drew from the
+    /// env's own distribution for this episode (Algorithm 1, step 1: the task the agent is
+    /// ultimately asked to solve, both parts set where settable); a curriculum passes it on,
+    /// conditions on it, or replaces parts of it.
+    fn begin_episode(&mut self, env_index: usize, target: &TaskSpec) -> Result<EpisodePlan>;
 
-    /// The shaping term added to the env reward for the transition `obs -> next_obs` of copy
-    /// `env_index` (0 when the curriculum does not shape).
-    fn shaping(&mut self, env_index: usize, obs: &[f32], next_obs: &[f32]) -> Result<f32> {
-        let _ = (env_index, obs, next_obs);
+    /// The shaping term `F(s, s')` added to the env reward for the transition
+    /// `obs -> next_obs` of copy `env_index` (0 when the curriculum does not shape).
+    /// `terminated` says `next_obs` is terminal (a potential-based `F` then uses
+    /// `Phi(s') = 0`). The trainer stores `F` in [`Rollout::shaping`].
+    fn shaping(
+        &mut self,
+        env_index: usize,
+        obs: &[f32],
+        next_obs: &[f32],
+        terminated: bool,
+    ) -> Result<f32> {
+        let _ = (env_index, obs, next_obs, terminated);
         Ok(0.0)
     }
 
@@ -203,6 +219,13 @@ pub trait Curriculum: Send {
 
     /// Learns from a finished episode of copy `env_index`.
     fn end_episode(&mut self, env_index: usize, plan: &EpisodePlan, outcome: &EpisodeOutcome);
+
+    /// The env refused `plan.task` at reset (e.g. a goal inside a wall of the point maze):
+    /// no episode ran, and the trainer asks [`Curriculum::begin_episode`] again. `reason` is
+    /// the env's error. Default: nothing (a rejection is not an episode outcome).
+    fn task_rejected(&mut self, env_index: usize, plan: &EpisodePlan, reason: &MocError) {
+        let _ = (env_index, plan, reason);
+    }
 
     /// Called after every agent update with the rollout it learned from (the outer loop).
     fn after_learn(&mut self, agent: &mut dyn Agent, rollout: &Rollout) -> Result<LearnStats> {

@@ -25,6 +25,29 @@ pub struct EnvSpec {
     pub layout: Option<Layout>,
 }
 
+impl EnvSpec {
+    /// Checks an action before a step: `action.dim()` values, all finite. The error names the
+    /// env and the first offending index. (Finite values outside the box are clipped by the
+    /// env, as Gymnasium's `ClipAction` does.)
+    pub fn check_action(&self, action: &[f32]) -> Result<()> {
+        let dim = self.action.dim();
+        if action.len() != dim {
+            return Err(crate::MocError::invalid(format!(
+                "env `{}`: action has {} values, expected {dim}",
+                self.name,
+                action.len()
+            )));
+        }
+        if let Some(i) = action.iter().position(|a| !a.is_finite()) {
+            return Err(crate::MocError::invalid(format!(
+                "env `{}`: action[{i}] is {} (actions must be finite)",
+                self.name, action[i]
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// Top-down picture of an environment's arena, in the coordinates of [`StateSnapshot`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Layout {
@@ -176,7 +199,10 @@ pub trait Environment: Send {
     fn reset(&mut self, seed: u64, task: &TaskSpec) -> Result<Vec<f32>>;
 
     /// Applies one action (length `spec().action.dim()`, clipped into the action box).
-    fn step(&mut self, action: &[f32]) -> Step;
+    ///
+    /// An action of the wrong length or with a NaN/Inf value is an error (see
+    /// [`EnvSpec::check_action`]), never padded or zeroed; the env's state is then unchanged.
+    fn step(&mut self, action: &[f32]) -> Result<Step>;
 
     /// A task from the environment's own task distribution (both parts set where settable).
     fn sample_task(&self, rng: &mut dyn RngCore) -> TaskSpec;
@@ -244,17 +270,25 @@ impl VecEnv {
     }
 
     /// Steps every copy with its slice of `actions` (`len() * action_dim` values, copy-major).
-    pub fn step(&mut self, actions: &[f32]) -> Vec<Step> {
+    /// An error names the copy that failed.
+    pub fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>> {
         let a = self.spec.action.dim();
-        assert_eq!(
-            actions.len(),
-            a * self.envs.len(),
-            "VecEnv::step: action batch size"
-        );
+        if actions.len() != a * self.envs.len() {
+            return Err(crate::MocError::invalid(format!(
+                "env `{}`: action batch has {} values, expected {} copies x {a}",
+                self.spec.name,
+                actions.len(),
+                self.envs.len()
+            )));
+        }
         self.envs
             .iter_mut()
             .zip(actions.chunks_exact(a))
-            .map(|(env, act)| env.step(act))
+            .enumerate()
+            .map(|(i, (env, act))| {
+                env.step(act)
+                    .map_err(|e| e.context(format!("env copy {i}")))
+            })
             .collect()
     }
 

@@ -32,7 +32,7 @@ pub use env::{
 pub use error::{MocError, Result};
 pub use registry::{PluginInfo, PluginKind};
 pub use space::BoxSpace;
-pub use teacher::{EpisodeOutcome, TaskTarget, Teacher, TeacherConfig};
+pub use teacher::{EpisodeOutcome, TaskTarget, Teacher, TeacherConfig, TeacherInit};
 
 #[cfg(feature = "tensor")]
 pub use agent::{ActOutput, Agent, AgentConfig, AgentInit, Critic, LearnStats, Rollout};

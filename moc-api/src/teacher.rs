@@ -74,6 +74,13 @@ pub trait Teacher: Send {
     /// Learns from the outcome of an episode run on `task`.
     fn observe(&mut self, task: &TaskSpec, outcome: &EpisodeOutcome);
 
+    /// The env refused `task` at reset (outside the feasible region, e.g. inside a wall): no
+    /// episode ran, so this is not an outcome. Default: nothing; a teacher may use it to steer
+    /// away from infeasible tasks.
+    fn task_rejected(&mut self, task: &TaskSpec) {
+        let _ = task;
+    }
+
     /// The complete state, for checkpoints.
     fn save(&self) -> Result<serde_json::Value>;
 
@@ -81,11 +88,35 @@ pub trait Teacher: Send {
     fn load(&mut self, state: serde_json::Value) -> Result<()>;
 }
 
+/// What a teacher is built for.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TeacherInit {
+    /// The environment's spec (its goal and initial-state boxes).
+    pub env: EnvSpec,
+    /// Seed of every random draw of the teacher.
+    pub seed: u64,
+    /// A task of the env's own distribution, which the env accepts (e.g. the start of a
+    /// teacher that grows a region from a feasible point, as ADR does). Parts the env does not
+    /// let a task set are `None`.
+    pub feasible_task: TaskSpec,
+}
+
+impl TeacherInit {
+    /// An init for `env` and `seed` with no known feasible task (`TaskSpec::default()`).
+    pub fn new(env: EnvSpec, seed: u64) -> Self {
+        Self {
+            env,
+            seed,
+            feasible_task: TaskSpec::default(),
+        }
+    }
+}
+
 /// A builder of teachers: the `#[typetag::serde]` config a manifest names by `type`.
 #[typetag::serde(tag = "type")]
 pub trait TeacherConfig: Send + Sync + std::fmt::Debug {
-    /// Builds a teacher for `env`, seeded with `seed`.
-    fn build(&self, env: &EnvSpec, seed: u64) -> Result<Box<dyn Teacher>>;
+    /// Builds a teacher for `init.env`, seeded with `init.seed`.
+    fn build(&self, init: &TeacherInit) -> Result<Box<dyn Teacher>>;
 }
 
 /// Serialises a teacher state struct, mapping the error into [`MocError`].

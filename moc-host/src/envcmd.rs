@@ -78,7 +78,7 @@ pub fn bench(name: &str, steps: u64, seed: u64) -> anyhow::Result<()> {
         {
             *a = rng.random_range(*l..=*h);
         }
-        if env.step(&action).done() {
+        if env.step(&action)?.done() {
             episode += 1;
             env.reset(seed.wrapping_add(episode), &TaskSpec::default())?;
         }

@@ -26,8 +26,8 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use moc_api::registry::{PluginKind, typed_config};
 use moc_api::{
     Agent, AgentConfig, AgentInit, Curriculum, CurriculumConfig, CurriculumInit, EnvConfig,
-    Environment, EpisodeOutcome, EpisodePlan, Info, LearnStats, Rollout, StateSnapshot, TaskSpec,
-    Teacher, TeacherConfig, VecEnv,
+    Environment, EpisodeOutcome, EpisodePlan, Info, LearnStats, MocError, Rollout, StateSnapshot,
+    TaskSpec, Teacher, TeacherConfig, TeacherInit, VecEnv,
 };
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -158,6 +158,8 @@ pub struct Checkpoint {
     pub curriculum: serde_json::Value,
     /// The trainer's RNG (reset seeds).
     pub rng: ChaCha8Rng,
+    /// The trainer's RNG of target tasks.
+    pub task_rng: ChaCha8Rng,
     /// The last 20 training episodes (floats stored as bits: exact through JSON).
     #[serde(with = "exact_records")]
     pub recent: Vec<EpisodeRecord>,
@@ -306,11 +308,19 @@ impl Curriculum for TeacherCurriculum {
         0
     }
 
-    fn begin_episode(&mut self, _env_index: usize) -> moc_api::Result<EpisodePlan> {
+    fn begin_episode(
+        &mut self,
+        _env_index: usize,
+        _target: &TaskSpec,
+    ) -> moc_api::Result<EpisodePlan> {
         Ok(EpisodePlan {
             task: self.teacher.propose(),
-            context: vec![],
+            ..EpisodePlan::default()
         })
+    }
+
+    fn task_rejected(&mut self, _env_index: usize, plan: &EpisodePlan, _reason: &MocError) {
+        self.teacher.task_rejected(&plan.task);
     }
 
     fn end_episode(&mut self, _env_index: usize, plan: &EpisodePlan, outcome: &EpisodeOutcome) {
@@ -326,42 +336,32 @@ impl Curriculum for TeacherCurriculum {
     }
 }
 
-/// No curriculum: tasks from the env's own `sample_task`, drawn with a seeded RNG.
-pub struct EnvTasks {
-    env: Box<dyn Environment>,
-    rng: ChaCha8Rng,
-}
+/// No curriculum: every episode runs on its target task (the env's own distribution).
+pub struct NoCurriculum;
 
-impl EnvTasks {
-    /// Samples tasks from a copy of the env, seeded.
-    pub fn new(env: Box<dyn Environment>, seed: u64) -> Self {
-        Self {
-            env,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        }
-    }
-}
-
-impl Curriculum for EnvTasks {
+impl Curriculum for NoCurriculum {
     fn context_dim(&self) -> usize {
         0
     }
 
-    fn begin_episode(&mut self, _env_index: usize) -> moc_api::Result<EpisodePlan> {
+    fn begin_episode(
+        &mut self,
+        _env_index: usize,
+        target: &TaskSpec,
+    ) -> moc_api::Result<EpisodePlan> {
         Ok(EpisodePlan {
-            task: self.env.sample_task(&mut self.rng),
-            context: vec![],
+            task: target.clone(),
+            ..EpisodePlan::default()
         })
     }
 
     fn end_episode(&mut self, _: usize, _: &EpisodePlan, _: &EpisodeOutcome) {}
 
     fn save(&self) -> moc_api::Result<serde_json::Value> {
-        moc_api::teacher::save_state(&self.rng)
+        Ok(serde_json::Value::Null)
     }
 
-    fn load(&mut self, state: serde_json::Value) -> moc_api::Result<()> {
-        self.rng = moc_api::teacher::load_state(state)?;
+    fn load(&mut self, _state: serde_json::Value) -> moc_api::Result<()> {
         Ok(())
     }
 }
@@ -437,11 +437,16 @@ fn train_inner(
         })?
     } else if let Some(t) = &spec.teacher {
         let cfg = typed_config::<dyn TeacherConfig>(PluginKind::Teacher, t)?;
+        let feasible_task = eval_env.sample_task(&mut ChaCha8Rng::seed_from_u64(mix(spec.seed, 6)));
         Box::new(TeacherCurriculum {
-            teacher: cfg.build(&env_spec, mix(spec.seed, 2))?,
+            teacher: cfg.build(&TeacherInit {
+                env: env_spec.clone(),
+                seed: mix(spec.seed, 2),
+                feasible_task,
+            })?,
         })
     } else {
-        Box::new(EnvTasks::new(env_cfg.build()?, mix(spec.seed, 2)))
+        Box::new(NoCurriculum)
     };
     let cd = curriculum.context_dim();
     let mut agent = agent_cfg.build(&AgentInit {
@@ -457,6 +462,8 @@ fn train_inner(
     }
 
     let mut rng = ChaCha8Rng::seed_from_u64(mix(spec.seed, 3));
+    // Target tasks (Algorithm 1, step 1), drawn from the env's own distribution.
+    let mut task_rng = ChaCha8Rng::seed_from_u64(mix(spec.seed, 5));
     let mut env_steps = 0u64;
     let mut updates = 0u64;
     let mut episodes = 0u64;
@@ -469,6 +476,7 @@ fn train_inner(
             .load(ck.curriculum)
             .context("resume: curriculum state")?;
         rng = ck.rng;
+        task_rng = ck.task_rng;
         env_steps = ck.env_steps;
         updates = ck.updates;
         episodes = ck.episodes;
@@ -506,17 +514,19 @@ fn train_inner(
     let begin = |e: usize,
                  envs: &mut VecEnv,
                  curriculum: &mut Box<dyn Curriculum>,
-                 rng: &mut ChaCha8Rng|
+                 rng: &mut ChaCha8Rng,
+                 task_rng: &mut ChaCha8Rng|
      -> anyhow::Result<Slot> {
-        // A task the env rejects (e.g. a goal inside a wall) counts as a failed, zero-length
-        // episode for the curriculum, which is asked again (up to MAX_TASK_ATTEMPTS times);
-        // then the episode runs on a task of the env's own distribution, with the context the
-        // curriculum gives that task (the agent is never told a goal it is not pursuing).
+        // A task the env rejects (e.g. a goal inside a wall) is reported to the curriculum as a
+        // rejection (not an episode outcome), which is asked again (up to MAX_TASK_ATTEMPTS times);
+        // then the episode runs on its target task, with the context the curriculum gives that
+        // task (the agent is never told a goal it is not pursuing).
         const MAX_TASK_ATTEMPTS: usize = 8;
         let seed = rng.next_u64();
+        let target = envs.env(e).sample_task(task_rng);
         let mut attempt = 0;
         let (plan, obs) = loop {
-            let mut plan = curriculum.begin_episode(e)?;
+            let mut plan = curriculum.begin_episode(e, &target)?;
             if plan.context.len() != cd {
                 anyhow::bail!(
                     "curriculum gave a context of {} values, declared {cd}",
@@ -525,14 +535,12 @@ fn train_inner(
             }
             match envs.reset(e, seed, &plan.task) {
                 Ok(obs) => break (plan, obs),
-                Err(moc_api::MocError::Invalid(_)) if plan.task != TaskSpec::default() => {
+                Err(reason @ MocError::Invalid(_)) if plan.task != TaskSpec::default() => {
                     rejected.set(rejected.get() + 1);
-                    curriculum.end_episode(e, &plan, &EpisodeOutcome::default());
+                    curriculum.task_rejected(e, &plan, &reason);
                     attempt += 1;
                     if attempt == MAX_TASK_ATTEMPTS {
-                        plan.task = envs
-                            .env(e)
-                            .sample_task(&mut ChaCha8Rng::seed_from_u64(seed));
+                        plan.task = target.clone();
                         plan.context = curriculum.evaluation_context(&plan.task);
                         let obs = envs
                             .reset(e, seed, &plan.task)
@@ -557,7 +565,7 @@ fn train_inner(
     while env_steps < spec.budget {
         if slots.is_empty() {
             for e in 0..n {
-                let s = begin(e, &mut envs, &mut curriculum, &mut rng)?;
+                let s = begin(e, &mut envs, &mut curriculum, &mut rng, &mut task_rng)?;
                 slots.push(s);
             }
         }
@@ -575,7 +583,9 @@ fn train_inner(
             if out.actions.len() != n * ad || out.values.len() != n || out.log_probs.len() != n {
                 anyhow::bail!("agent returned a batch of the wrong size");
             }
-            let steps = envs.step(&out.actions);
+            let steps = envs
+                .step(&out.actions)
+                .with_context(|| format!("env step {env_steps}"))?;
             let mut trunc_rows: Vec<(usize, usize)> = vec![]; // (env, rollout row)
             for (e, st) in steps.iter().enumerate() {
                 let slot = &mut slots[e];
@@ -587,7 +597,7 @@ fn train_inner(
                     );
                 }
                 let shaping = curriculum
-                    .shaping(e, &slot.obs, &st.obs)
+                    .shaping(e, &slot.obs, &st.obs, st.terminated)
                     .with_context(|| format!("curriculum shaping (env copy {e})"))?;
                 let row = rollout.rewards.len();
                 rollout.obs.extend_from_slice(&slot.obs);
@@ -598,6 +608,8 @@ fn train_inner(
                 rollout.log_probs.push(out.log_probs[e]);
                 rollout.values.push(out.values[e]);
                 rollout.rewards.push(st.reward + shaping);
+                rollout.shaping.push(shaping);
+                rollout.tags.push(slot.plan.tag);
                 rollout.terminated.push(st.terminated);
                 rollout.truncated.push(st.truncated && !st.terminated);
                 rollout.truncation_values.push(0.0);
@@ -637,7 +649,7 @@ fn train_inner(
                     );
                     episodes += 1;
                     finished.push(rec);
-                    slots[e] = begin(e, &mut envs, &mut curriculum, &mut rng)?;
+                    slots[e] = begin(e, &mut envs, &mut curriculum, &mut rng, &mut task_rng)?;
                 } else {
                     slots[e].obs = st.obs;
                 }
@@ -768,6 +780,7 @@ fn train_inner(
                 agent: agent.save()?,
                 curriculum: curriculum.save()?,
                 rng: rng.clone(),
+                task_rng: task_rng.clone(),
                 recent: recent.iter().cloned().collect(),
                 eval_rows: eval_rows.clone(),
                 wall_seconds: wall(&started),
@@ -856,7 +869,7 @@ fn evaluate(
         let mut info = Info::default();
         for _ in 0..max_len {
             let out = agent.act(&obs, &ctx, true);
-            let st = env.step(&out.actions);
+            let st = env.step(&out.actions).context("evaluation step")?;
             ret += st.reward as f64;
             info = st.info.clone();
             obs = st.obs;

@@ -561,10 +561,10 @@ impl Environment for TriFinger {
         Ok(self.obs())
     }
 
-    fn step(&mut self, action: &[f32]) -> Step {
+    fn step(&mut self, action: &[f32]) -> Result<Step> {
+        self.spec.check_action(action)?;
         let q: [f32; 9] = std::array::from_fn(|k| {
-            let a = action.get(k).copied().unwrap_or(0.0);
-            let a = if a.is_nan() { 0.0 } else { a.clamp(-1.0, 1.0) };
+            let a = action[k].clamp(-1.0, 1.0);
             let (l, h) = (self.joint_low[k], self.joint_high[k]);
             l + (a + 1.0) * 0.5 * (h - l)
         });
@@ -582,7 +582,7 @@ impl Environment for TriFinger {
             Task::Picking => 750.0 * d_goal + 125.0 * d_reach,
         };
         self.prev = now;
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward,
             terminated: false,
@@ -593,7 +593,7 @@ impl Environment for TriFinger {
                 achieved_goal: self.achieved_goal(),
                 desired_goal: self.goal.clone(),
             },
-        }
+        })
     }
 
     fn sample_task(&self, rng: &mut dyn RngCore) -> TaskSpec {
@@ -701,7 +701,7 @@ mod tests {
             let mut env = TriFinger::new(task, TriFingerConfig::default()).unwrap();
             assert_eq!(env.spec().observation.dim(), dim);
             assert_eq!(env.reset(0, &TaskSpec::default()).unwrap().len(), dim);
-            assert_eq!(env.step(&[0.0; 9]).obs.len(), dim);
+            assert_eq!(env.step(&[0.0; 9]).unwrap().obs.len(), dim);
         }
     }
 }

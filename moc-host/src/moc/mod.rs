@@ -767,7 +767,7 @@ impl MocCurriculum {
                 .collect(),
             dev,
         );
-        let (adv, ret) = gae(rollout, self.gamma, self.config.gae_lambda);
+        let (adv, ret) = rollout.gae(self.gamma, self.config.gae_lambda);
         let batch = OuterBatch {
             obs,
             actions,
@@ -991,39 +991,12 @@ impl MocCurriculum {
     }
 }
 
-/// GAE(lambda) advantages and returns of a rollout (time-major), for PPO-style objectives.
-pub fn gae(r: &Rollout, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>) {
-    let (n, t_len) = (r.n_envs.max(1), r.len() / r.n_envs.max(1));
-    let mut adv = vec![0.0; r.len()];
-    for e in 0..n {
-        let mut last = 0.0;
-        for t in (0..t_len).rev() {
-            let i = t * n + e;
-            let done = r.terminated[i] || r.truncated[i];
-            let next_v = if r.terminated[i] {
-                0.0
-            } else if r.truncated[i] {
-                r.truncation_values[i]
-            } else if t + 1 < t_len {
-                r.values[i + n]
-            } else {
-                *r.last_values.get(e).unwrap_or(&0.0)
-            };
-            let delta = r.rewards[i] + gamma * next_v - r.values[i];
-            last = delta + if done { 0.0 } else { gamma * lambda * last };
-            adv[i] = last;
-        }
-    }
-    let ret = adv.iter().zip(&r.values).map(|(a, v)| a + v).collect();
-    (adv, ret)
-}
-
 impl Curriculum for MocCurriculum {
     fn context_dim(&self) -> usize {
         self.context_dim
     }
 
-    fn begin_episode(&mut self, env_index: usize) -> Result<EpisodePlan> {
+    fn begin_episode(&mut self, env_index: usize, _target: &TaskSpec) -> Result<EpisodePlan> {
         let e = env_index % self.n_envs;
         let mut context = self.current.context[e].clone();
         let ranges = self.context_ranges();
@@ -1076,6 +1049,7 @@ impl Curriculum for MocCurriculum {
                 goal,
             },
             context,
+            tag: self.outer_updates,
         })
     }
 
@@ -1096,18 +1070,23 @@ impl Curriculum for MocCurriculum {
         out
     }
 
-    fn shaping(&mut self, env_index: usize, obs: &[f32], next_obs: &[f32]) -> Result<f32> {
+    fn shaping(
+        &mut self,
+        env_index: usize,
+        obs: &[f32],
+        next_obs: &[f32],
+        _terminated: bool,
+    ) -> Result<f32> {
         self.shaping_value(env_index % self.n_envs, obs, next_obs)
+    }
+
+    fn task_rejected(&mut self, env_index: usize, _plan: &EpisodePlan, _reason: &MocError) {
+        self.rejections[env_index % self.n_envs] += 1;
     }
 
     fn end_episode(&mut self, env_index: usize, _plan: &EpisodePlan, outcome: &EpisodeOutcome) {
         let e = env_index % self.n_envs;
-        // A zero-length episode is a task the env rejected (see the trainer).
-        if outcome.length == 0 {
-            self.rejections[e] += 1;
-        } else {
-            self.rejections[e] = 0;
-        }
+        self.rejections[e] = 0;
         if outcome.final_obs.len() == self.env.observation.dim() {
             self.carried.final_obs[e] = outcome.final_obs.clone();
         }

@@ -210,57 +210,7 @@ moc_api::register_plugin!(
 // PPO maths
 // ------------------------------------------------------------------------------------------
 
-/// GAE(lambda) over a time-major rollout (`index = t * n_envs + env`).
-///
-/// * `terminated[i]`: no bootstrap after step `i` (`V(s_{t+1}) := 0`), recursion cut.
-/// * `truncated[i]` (and not terminated): bootstrap with `truncation_values[i]` (the value of
-///   the true final observation), recursion cut (the next row is a new episode).
-/// * otherwise bootstrap with `V(s_{t+1})` of the next row, or `last_values` after the last step.
-///
-/// Returns `(advantages A_t, returns R_t = A_t + V(s_t))`.
-#[allow(clippy::too_many_arguments)]
-pub fn gae(
-    rewards: &[f32],
-    values: &[f32],
-    terminated: &[bool],
-    truncated: &[bool],
-    truncation_values: &[f32],
-    last_values: &[f32],
-    n_envs: usize,
-    gamma: f32,
-    lambda: f32,
-) -> (Vec<f32>, Vec<f32>) {
-    let n = rewards.len();
-    assert!(
-        n_envs > 0 && n.is_multiple_of(n_envs),
-        "gae: rollout size {n} vs n_envs {n_envs}"
-    );
-    let n_steps = n / n_envs;
-    let mut adv = vec![0.0f32; n];
-    #[allow(clippy::needless_range_loop)] // e indexes the interleaved rows, not just last_values
-    for e in 0..n_envs {
-        let mut next_adv = 0.0f32; // A_{t+1}
-        for t in (0..n_steps).rev() {
-            let i = t * n_envs + e;
-            let (delta, carry) = if terminated[i] {
-                (rewards[i] - values[i], 0.0)
-            } else if truncated[i] {
-                (rewards[i] + gamma * truncation_values[i] - values[i], 0.0)
-            } else {
-                let v_next = if t + 1 == n_steps {
-                    last_values[e]
-                } else {
-                    values[i + n_envs]
-                };
-                (rewards[i] + gamma * v_next - values[i], 1.0)
-            };
-            next_adv = delta + gamma * lambda * carry * next_adv;
-            adv[i] = next_adv;
-        }
-    }
-    let returns = adv.iter().zip(values).map(|(a, v)| a + v).collect();
-    (adv, returns)
-}
+pub use moc_api::agent::gae;
 
 /// `A <- (A - mean) / (std + 1e-8)` (population std, as SB3/CleanRL); a no-op for one element.
 pub fn normalize_advantages(adv: &mut [f32]) {
@@ -888,17 +838,7 @@ impl Agent for PpoAgent {
                 "ppo: rollout sizes do not match the agent (obs {od}, context {cd}, action {ad})"
             )));
         }
-        let (adv, returns) = gae(
-            &ro.rewards,
-            &ro.values,
-            &ro.terminated,
-            &ro.truncated,
-            &ro.truncation_values,
-            &ro.last_values,
-            ro.n_envs,
-            self.config.gamma,
-            self.config.gae_lambda,
-        );
+        let (adv, returns) = ro.gae(self.config.gamma, self.config.gae_lambda);
         let dev = backend::device();
         let input = l.input_dim();
         let mut idx: Vec<usize> = (0..n).collect();
@@ -1224,6 +1164,8 @@ mod tests {
                 // Reward: prefer a_0 close to obs_0.
                 let r = -(out.actions[e * 2] - obs[e * 3]).powi(2);
                 ro.rewards.push(r);
+                ro.shaping.push(0.0);
+                ro.tags.push(0);
                 ro.terminated.push(false);
                 ro.truncated.push(false);
                 ro.truncation_values.push(0.0);

@@ -15,8 +15,8 @@ use kdtree::KdTree;
 use kdtree::distance::squared_euclidean;
 use moc_api::teacher::{load_state, save_state};
 use moc_api::{
-    BoxSpace, EnvSpec, EpisodeOutcome, MocError, Result, TaskSpec, TaskTarget, Teacher,
-    TeacherConfig,
+    BoxSpace, EpisodeOutcome, MocError, Result, TaskSpec, TaskTarget, Teacher, TeacherConfig,
+    TeacherInit,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -68,7 +68,8 @@ impl Default for AlpGmmConfig {
 
 #[typetag::serde(name = "alp-gmm")]
 impl TeacherConfig for AlpGmmConfig {
-    fn build(&self, env: &EnvSpec, seed: u64) -> Result<Box<dyn Teacher>> {
+    fn build(&self, init: &TeacherInit) -> Result<Box<dyn Teacher>> {
+        let (env, seed) = (&init.env, init.seed);
         let space = bounded_space(self.target.space(env)?, "alp-gmm")?;
         if self.fit_rate < 2 {
             return Err(MocError::invalid(

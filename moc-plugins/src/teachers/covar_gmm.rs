@@ -15,7 +15,7 @@ use std::collections::VecDeque;
 use moc_api::teacher::{load_state, save_state};
 use moc_api::{
     BoxSpace, EnvSpec, EpisodeOutcome, MocError, Result, TaskSpec, TaskTarget, Teacher,
-    TeacherConfig,
+    TeacherConfig, TeacherInit,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -106,7 +106,8 @@ impl CovarGmmConfig {
 
 #[typetag::serde(name = "covar-gmm")]
 impl TeacherConfig for CovarGmmConfig {
-    fn build(&self, env: &EnvSpec, seed: u64) -> Result<Box<dyn Teacher>> {
+    fn build(&self, init: &TeacherInit) -> Result<Box<dyn Teacher>> {
+        let (env, seed) = (&init.env, init.seed);
         Ok(Box::new(self.teacher(env, seed)?))
     }
 }

@@ -1,7 +1,7 @@
 //! `fixed`: always the same task.
 
 use moc_api::{
-    EnvSpec, EpisodeOutcome, MocError, Result, TaskSpec, TaskTarget, Teacher, TeacherConfig,
+    EpisodeOutcome, MocError, Result, TaskSpec, TaskTarget, Teacher, TeacherConfig, TeacherInit,
 };
 use serde::{Deserialize, Serialize};
 
@@ -17,7 +17,8 @@ pub struct FixedConfig {
 
 #[typetag::serde(name = "fixed")]
 impl TeacherConfig for FixedConfig {
-    fn build(&self, env: &EnvSpec, _seed: u64) -> Result<Box<dyn Teacher>> {
+    fn build(&self, init: &TeacherInit) -> Result<Box<dyn Teacher>> {
+        let env = &init.env;
         let space = self.target.space(env)?;
         space
             .check("task", &self.task)

@@ -12,8 +12,8 @@ use std::collections::VecDeque;
 
 use moc_api::teacher::{load_state, save_state};
 use moc_api::{
-    BoxSpace, EnvSpec, EpisodeOutcome, MocError, Result, TaskSpec, TaskTarget, Teacher,
-    TeacherConfig,
+    BoxSpace, EpisodeOutcome, MocError, Result, TaskSpec, TaskTarget, Teacher, TeacherConfig,
+    TeacherInit,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -145,7 +145,8 @@ macro_rules! gan_config {
 
         #[typetag::serde(name = $name)]
         impl TeacherConfig for $config {
-            fn build(&self, env: &EnvSpec, seed: u64) -> Result<Box<dyn Teacher>> {
+            fn build(&self, init: &TeacherInit) -> Result<Box<dyn Teacher>> {
+        let (env, seed) = (&init.env, init.seed);
                 let settings = self.settings();
                 settings.validate($name)?;
                 let space = bounded_space(self.target.space(env)?, $name)?;

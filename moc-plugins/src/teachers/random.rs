@@ -2,7 +2,7 @@
 
 use moc_api::teacher::{load_state, save_state};
 use moc_api::{
-    BoxSpace, EnvSpec, EpisodeOutcome, Result, TaskSpec, TaskTarget, Teacher, TeacherConfig,
+    BoxSpace, EpisodeOutcome, Result, TaskSpec, TaskTarget, Teacher, TeacherConfig, TeacherInit,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -20,7 +20,8 @@ pub struct RandomConfig {
 
 #[typetag::serde(name = "random")]
 impl TeacherConfig for RandomConfig {
-    fn build(&self, env: &EnvSpec, seed: u64) -> Result<Box<dyn Teacher>> {
+    fn build(&self, init: &TeacherInit) -> Result<Box<dyn Teacher>> {
+        let (env, seed) = (&init.env, init.seed);
         let space = bounded_space(self.target.space(env)?, "random")?;
         Ok(Box::new(RandomTeacher {
             target: self.target,

@@ -26,7 +26,7 @@ use std::collections::VecDeque;
 use moc_api::teacher::{load_state, save_state};
 use moc_api::{
     BoxSpace, EnvSpec, EpisodeOutcome, MocError, Result, TaskSpec, TaskTarget, Teacher,
-    TeacherConfig,
+    TeacherConfig, TeacherInit,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -127,7 +127,8 @@ impl RiacConfig {
 
 #[typetag::serde(name = "riac")]
 impl TeacherConfig for RiacConfig {
-    fn build(&self, env: &EnvSpec, seed: u64) -> Result<Box<dyn Teacher>> {
+    fn build(&self, init: &TeacherInit) -> Result<Box<dyn Teacher>> {
+        let (env, seed) = (&init.env, init.seed);
         Ok(Box::new(self.teacher(env, seed)?))
     }
 }

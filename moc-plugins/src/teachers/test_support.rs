@@ -1,6 +1,8 @@
 //! Shared helpers for the teachers' unit tests (synthetic env, contract checks).
 
-use moc_api::{BoxSpace, EnvSpec, EpisodeOutcome, TaskSpec, TaskTarget, Teacher, TeacherConfig};
+use moc_api::{
+    BoxSpace, EnvSpec, EpisodeOutcome, TaskSpec, TaskTarget, Teacher, TeacherConfig, TeacherInit,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -66,7 +68,11 @@ pub fn run(
 pub fn check_contract(config: &dyn TeacherConfig, target: TaskTarget, n: usize) {
     let e = env();
     let space = target.space(&e).unwrap().clone();
-    let build = |seed| config.build(&e, seed).expect("teacher builds");
+    let build = |seed| {
+        config
+            .build(&TeacherInit::new(e.clone(), seed))
+            .expect("teacher builds")
+    };
     let (mut a, mut b, mut c) = (build(7), build(7), build(8));
     let sa = run(a.as_mut(), target, n, &mut ChaCha8Rng::seed_from_u64(1));
     let sb = run(b.as_mut(), target, n, &mut ChaCha8Rng::seed_from_u64(1));
@@ -137,7 +143,7 @@ fn new_teachers_are_registered_and_reject_unknown_fields() {
     for name in ["riac", "covar-gmm", "adr", "plr"] {
         let config = typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &json!({"type": name}))
             .unwrap_or_else(|e| panic!("{name}: {e}"));
-        let mut t = config.build(&env(), 0).unwrap();
+        let mut t = config.build(&TeacherInit::new(env(), 0)).unwrap();
         assert!(goal_box().contains(&part(&t.propose(), TaskTarget::Goal)));
         let bad = json!({"type": name, "no_such_field": 1});
         assert!(typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &bad).is_err());

@@ -152,7 +152,8 @@ impl Environment for FakeEnv {
         Ok(self.obs())
     }
 
-    fn step(&mut self, action: &[f32]) -> Step {
+    fn step(&mut self, action: &[f32]) -> Result<Step> {
+        self.spec.check_action(action)?;
         self.total_steps += 1;
         if self.config.panic_at_step != 0 && self.total_steps == self.config.panic_at_step {
             panic!(
@@ -167,7 +168,7 @@ impl Environment for FakeEnv {
         self.t += 1;
         let d = self.distance();
         let success = d < self.config.success_radius;
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward: -d,
             terminated: success,
@@ -178,7 +179,7 @@ impl Environment for FakeEnv {
                 achieved_goal: self.position.clone(),
                 desired_goal: self.goal.clone(),
             },
-        }
+        })
     }
 
     fn sample_task(&self, rng: &mut dyn RngCore) -> TaskSpec {
@@ -494,7 +495,7 @@ mod tests {
         };
         let obs = env.reset(1, &task).unwrap();
         assert_eq!(obs, vec![0.5, -0.5, 0.0, 0.25]);
-        let s = env.step(&[1.0, 1.0]);
+        let s = env.step(&[1.0, 1.0]).unwrap();
         assert_eq!(s.obs[..2], [0.6, -0.4]);
         let bad = TaskSpec::with_goal(vec![2.0, 0.0]);
         let err = env.reset(1, &bad).unwrap_err().to_string();
@@ -530,7 +531,7 @@ mod tests {
         let mut solved = false;
         for _ in 0..20 {
             let a = agent.act(&obs, &[], true);
-            let s = env.step(&a.actions);
+            let s = env.step(&a.actions).unwrap();
             obs = s.obs.clone();
             if s.info.success {
                 solved = true;
