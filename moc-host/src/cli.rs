@@ -59,6 +59,27 @@ pub enum EnvCommand {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Step one copy with seeded random actions and print every reset and step as a JSON line
+    /// (vectors as the hex of their f32 bytes), optionally with a teacher setting the tasks.
+    Trace {
+        /// Registered env name.
+        name: String,
+        /// Env config fields as a JSON object, e.g. `{"episode_length": 20}`.
+        #[arg(long, default_value = "{}")]
+        config: String,
+        /// Number of env steps.
+        #[arg(long, default_value_t = 100)]
+        steps: u64,
+        /// Seed of the first reset (later resets and the actions derive from it).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// A teacher config with `type` as JSON, e.g. `{"type": "alp-gmm", "fit_rate": 20}`.
+        #[arg(long)]
+        teacher: Option<String>,
+        /// The teacher's seed.
+        #[arg(long, default_value_t = 0)]
+        teacher_seed: u64,
+    },
 }
 
 /// `moc train ...`.
@@ -168,6 +189,21 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Env { command } => match command {
             EnvCommand::Describe { name } => crate::envcmd::describe(&name),
             EnvCommand::Bench { name, steps, seed } => crate::envcmd::bench(&name, steps, seed),
+            EnvCommand::Trace {
+                name,
+                config,
+                steps,
+                seed,
+                teacher,
+                teacher_seed,
+            } => crate::envcmd::cli_trace(
+                &name,
+                &config,
+                steps,
+                seed,
+                teacher.as_deref(),
+                teacher_seed,
+            ),
         },
         Command::Train(args) => crate::train::cli_train(&args),
         Command::Run(args) => crate::runner::cli_run(&args),

@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use anyhow::Context;
-use moc_api::rand::{Rng, SeedableRng};
+use moc_api::rand::{Rng, RngCore, SeedableRng};
 use moc_api::rand_chacha::ChaCha8Rng;
 use moc_api::{BoxSpace, EnvConfig, Environment, PluginKind, TaskSpec};
 use serde_json::{Value, json};
@@ -91,5 +91,191 @@ pub fn bench(name: &str, steps: u64, seed: u64) -> anyhow::Result<()> {
         "steps_per_second": steps as f64 / seconds.max(1e-12),
     });
     println!("{out}");
+    Ok(())
+}
+
+/// The bytes of `values` (`f32`, little-endian) as hex: a trace compares bit for bit.
+pub fn f32_hex(values: &[f32]) -> String {
+    use std::fmt::Write;
+    let mut s = String::with_capacity(values.len() * 8);
+    for v in values {
+        for b in v.to_le_bytes() {
+            let _ = write!(s, "{b:02x}");
+        }
+    }
+    s
+}
+
+fn task_json(task: &TaskSpec) -> Value {
+    json!({
+        "goal": task.goal.as_deref().map(f32_hex),
+        "initial_state": task.initial_state.as_deref().map(f32_hex),
+    })
+}
+
+/// How many proposals a traced teacher may have rejected in a row before the episode falls
+/// back to the env's own task distribution (the Python `TeacherWrapper` does the same).
+pub const MAX_REJECTIONS: usize = 10;
+
+/// What `moc env trace` runs.
+#[derive(Clone, Debug)]
+pub struct TraceRequest {
+    /// Env config with `type`.
+    pub env: Value,
+    /// Env steps to trace.
+    pub steps: u64,
+    /// Seed of the first reset; later resets draw their seeds from a ChaCha8 stream of it.
+    pub seed: u64,
+    /// A teacher config with `type` that sets every episode's task, if any.
+    pub teacher: Option<Value>,
+    /// The teacher's seed.
+    pub teacher_seed: u64,
+}
+
+/// Steps env `request.env` with seeded uniform random actions and writes one JSON line per
+/// reset and per step, every vector as the hex of its `f32` bytes (`{"event": "reset", seed,
+/// task, rejected, obs}`, `{"event": "step", action, obs, reward, terminated, truncated,
+/// fractional_success, success, achieved_goal, desired_goal}`).
+///
+/// The protocol is the one of the Python bindings: the first reset uses `seed`, each later one
+/// the next `u64` of `ChaCha8Rng::seed_from_u64(seed)`. With a teacher (built as the trainer
+/// builds it, feasible task from `train::mix(teacher_seed, 6)`), each episode's task is its
+/// proposal; a proposal the env refuses is reported with `task_rejected` and another is asked
+/// for, at most [`MAX_REJECTIONS`] times; a finished episode is observed with its outcome
+/// (return summed in `f32`).
+pub fn trace(request: &TraceRequest, out: &mut dyn std::io::Write) -> anyhow::Result<()> {
+    use moc_api::{EpisodeOutcome, TeacherConfig, TeacherInit};
+    let config = moc_api::registry::typed_config::<dyn EnvConfig>(PluginKind::Env, &request.env)?;
+    let mut env = config.build()?;
+    let spec = env.spec().clone();
+    anyhow::ensure!(
+        spec.action.is_bounded(),
+        "env `{}`: action space is unbounded",
+        spec.name
+    );
+    let mut teacher = match &request.teacher {
+        Some(t) => {
+            let tc = moc_api::registry::typed_config::<dyn TeacherConfig>(PluginKind::Teacher, t)?;
+            let feasible_task = env.sample_task(&mut ChaCha8Rng::seed_from_u64(crate::train::mix(
+                request.teacher_seed,
+                6,
+            )));
+            Some(tc.build(&TeacherInit {
+                env: spec.clone(),
+                seed: request.teacher_seed,
+                feasible_task,
+            })?)
+        }
+        None => None,
+    };
+    let mut seeds = ChaCha8Rng::seed_from_u64(request.seed);
+    let mut actions = ChaCha8Rng::seed_from_u64(crate::train::mix(request.seed, 1));
+    let mut episode_seed = request.seed;
+    let mut action = vec![0.0f32; spec.action.dim()];
+    let mut steps = 0u64;
+    let mut first = true;
+    while steps < request.steps {
+        if !first {
+            episode_seed = seeds.next_u64();
+        }
+        first = false;
+        let mut rejected = vec![];
+        let (task, obs) = loop {
+            let task = match teacher.as_mut() {
+                Some(t) if rejected.len() < MAX_REJECTIONS => t.propose(),
+                _ => TaskSpec::default(),
+            };
+            match env.reset(episode_seed, &task) {
+                Ok(obs) => break (task, obs),
+                Err(e) if teacher.is_some() && task != TaskSpec::default() => {
+                    if let Some(t) = teacher.as_mut() {
+                        t.task_rejected(&task);
+                    }
+                    rejected.push(json!({ "task": task_json(&task), "error": e.to_string() }));
+                }
+                Err(e) => return Err(e.into()),
+            }
+        };
+        let line = json!({
+            "event": "reset", "seed": episode_seed, "task": task_json(&task),
+            "rejected": rejected, "obs": f32_hex(&obs),
+        });
+        writeln!(out, "{line}")?;
+        let mut episode_return = 0.0f32;
+        let mut length = 0usize;
+        loop {
+            for (a, (l, h)) in action
+                .iter_mut()
+                .zip(spec.action.low.iter().zip(&spec.action.high))
+            {
+                *a = actions.random_range(*l..=*h);
+            }
+            let step = env.step(&action)?;
+            steps += 1;
+            length += 1;
+            episode_return += step.reward;
+            let line = json!({
+                "event": "step", "action": f32_hex(&action), "obs": f32_hex(&step.obs),
+                "reward": f32_hex(&[step.reward]), "terminated": step.terminated,
+                "truncated": step.truncated,
+                "fractional_success": f32_hex(&[step.info.fractional_success]),
+                "success": step.info.success,
+                "achieved_goal": f32_hex(&step.info.achieved_goal),
+                "desired_goal": f32_hex(&step.info.desired_goal),
+            });
+            writeln!(out, "{line}")?;
+            if step.done() {
+                if let Some(t) = teacher.as_mut() {
+                    t.observe(
+                        &task,
+                        &EpisodeOutcome {
+                            episode_return,
+                            fractional_success: step.info.fractional_success,
+                            success: step.info.success,
+                            length,
+                            final_obs: step.obs.clone(),
+                            achieved_goal: step.info.achieved_goal.clone(),
+                        },
+                    );
+                }
+                break;
+            }
+            if steps >= request.steps {
+                break;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `moc env trace`: parses the JSON arguments (errors name the option) and traces to stdout.
+pub fn cli_trace(
+    name: &str,
+    config: &str,
+    steps: u64,
+    seed: u64,
+    teacher: Option<&str>,
+    teacher_seed: u64,
+) -> anyhow::Result<()> {
+    let mut env: Value =
+        serde_json::from_str(config).map_err(|e| anyhow::anyhow!("--config: not JSON: {e}"))?;
+    let fields = env
+        .as_object_mut()
+        .ok_or_else(|| anyhow::anyhow!("--config: expected a JSON object, got {config}"))?;
+    fields.insert("type".into(), json!(name));
+    let teacher = teacher
+        .map(|t| serde_json::from_str(t).map_err(|e| anyhow::anyhow!("--teacher: not JSON: {e}")))
+        .transpose()?;
+    let request = TraceRequest {
+        env,
+        steps,
+        seed,
+        teacher,
+        teacher_seed,
+    };
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    trace(&request, &mut out)?;
+    std::io::Write::flush(&mut out)?;
     Ok(())
 }

@@ -115,7 +115,63 @@ pub fn prepare(file: &str, text: &str, base: &Path) -> Result<Prepared, Manifest
 
 /// `moc run`.
 pub fn cli_run(args: &crate::cli::RunArgs) -> anyhow::Result<()> {
-    let (file, text, base) = match &args.manifest {
+    let request = RunRequest {
+        manifest: args.manifest.clone(),
+        out: args.out.clone(),
+        jobs: args.jobs,
+        shard: args.shard.as_deref().map(parse_shard).transpose()?,
+    };
+    let RunResult {
+        report, summary, ..
+    } = run_manifest(&request)?;
+    eprintln!(
+        "moc: {} run(s) done, {} skipped (finished before), {} failed; report: {}",
+        summary.done,
+        summary.skipped,
+        summary.failed.len(),
+        report.display()
+    );
+    if !summary.failed.is_empty() {
+        eprintln!(
+            "moc: warning: {} run(s) failed (see report.md):",
+            summary.failed.len()
+        );
+        for (id, why) in &summary.failed {
+            eprintln!("moc: warning:   {id}: {why}");
+        }
+    }
+    Ok(())
+}
+
+/// What `moc run` is asked to do, in the library's own types (the CLI and the Python
+/// bindings both go through [`run_manifest`]).
+#[derive(Clone, Debug, Default)]
+pub struct RunRequest {
+    /// Manifest file (TOML); `None`: the built-in quickstart.
+    pub manifest: Option<PathBuf>,
+    /// Output directory; `None`: `moc-runs/<manifest name>`.
+    pub out: Option<PathBuf>,
+    /// Parallel runs; `None`: one per core.
+    pub jobs: Option<usize>,
+    /// Only shard `i` of `n`.
+    pub shard: Option<(usize, usize)>,
+}
+
+/// What [`run_manifest`] did.
+#[derive(Debug)]
+pub struct RunResult {
+    /// The output directory.
+    pub out: PathBuf,
+    /// The report written there.
+    pub report: PathBuf,
+    /// Runs done, skipped and failed.
+    pub summary: SweepSummary,
+}
+
+/// `moc run` as a library call: validates the manifest, runs (this shard of) the sweep into
+/// the output directory, resuming whatever is unfinished there, and writes the report.
+pub fn run_manifest(request: &RunRequest) -> anyhow::Result<RunResult> {
+    let (file, text, base) = match &request.manifest {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("{}: cannot read", p.display()))?;
@@ -131,38 +187,30 @@ pub fn cli_run(args: &crate::cli::RunArgs) -> anyhow::Result<()> {
             PathBuf::from("."),
         ),
     };
-    let shard = args.shard.as_deref().map(parse_shard).transpose()?;
-    if args.jobs == Some(0) {
+    if let Some((i, n)) = request.shard
+        && (n == 0 || i >= n)
+    {
+        anyhow::bail!("shard {i}/{n}: expected i/n with 0 <= i < n (e.g. 0/4)");
+    }
+    if request.jobs == Some(0) {
         anyhow::bail!("--jobs 0: need at least one parallel run");
     }
     let prepared = prepare(&file, &text, &base)?;
-    let out = args.out.clone().unwrap_or_else(|| {
+    let out = request.out.clone().unwrap_or_else(|| {
         PathBuf::from("moc-runs").join(manifest::sanitize(&prepared.manifest.name))
     });
-    let jobs = args.jobs.unwrap_or_else(|| {
+    let jobs = request.jobs.unwrap_or_else(|| {
         std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
     });
-    let summary = run_sweep(&prepared, &out, jobs, shard)?;
+    let summary = run_sweep(&prepared, &out, jobs, request.shard)?;
     crate::report::write_report(&out, &[])?;
-    eprintln!(
-        "moc: {} run(s) done, {} skipped (finished before), {} failed; report: {}",
-        summary.done,
-        summary.skipped,
-        summary.failed.len(),
-        out.join("report.md").display()
-    );
-    if !summary.failed.is_empty() {
-        eprintln!(
-            "moc: warning: {} run(s) failed (see report.md):",
-            summary.failed.len()
-        );
-        for (id, why) in &summary.failed {
-            eprintln!("moc: warning:   {id}: {why}");
-        }
-    }
-    Ok(())
+    Ok(RunResult {
+        report: out.join("report.md"),
+        out,
+        summary,
+    })
 }
 
 /// What a sweep did.
