@@ -135,7 +135,8 @@ pub struct TraceRequest {
 /// Steps env `request.env` with seeded uniform random actions and writes one JSON line per
 /// reset and per step, every vector as the hex of its `f32` bytes (`{"event": "reset", seed,
 /// task, rejected, obs}`, `{"event": "step", action, obs, reward, terminated, truncated,
-/// fractional_success, success, achieved_goal, desired_goal}`).
+/// fractional_success, success, achieved_goal, desired_goal}`, and on the last step of an
+/// episode its `episode_return`).
 ///
 /// The protocol is the one of the Python bindings: the first reset uses `seed`, each later one
 /// the next `u64` of `ChaCha8Rng::seed_from_u64(seed)`. With a teacher (built as the trainer
@@ -214,7 +215,7 @@ pub fn trace(request: &TraceRequest, out: &mut dyn std::io::Write) -> anyhow::Re
             steps += 1;
             length += 1;
             episode_return += step.reward;
-            let line = json!({
+            let mut line = json!({
                 "event": "step", "action": f32_hex(&action), "obs": f32_hex(&step.obs),
                 "reward": f32_hex(&[step.reward]), "terminated": step.terminated,
                 "truncated": step.truncated,
@@ -223,6 +224,9 @@ pub fn trace(request: &TraceRequest, out: &mut dyn std::io::Write) -> anyhow::Re
                 "achieved_goal": f32_hex(&step.info.achieved_goal),
                 "desired_goal": f32_hex(&step.info.desired_goal),
             });
+            if step.done() {
+                line["episode_return"] = json!(f32_hex(&[episode_return]));
+            }
             writeln!(out, "{line}")?;
             if step.done() {
                 if let Some(t) = teacher.as_mut() {

@@ -176,17 +176,19 @@ fn build_env(config_json: &str) -> PyResult<Box<dyn Environment>> {
 // ------------------------------------------------------------------------------------------
 
 /// Seeds of the episodes of one env copy: an explicit seed starts a ChaCha8 stream, each reset
-/// without a seed takes its next `u64` (as `moc env trace` does).
+/// without a seed takes its next `u64` (as `moc env trace` does). A reset the env refuses
+/// does not advance the stream: the retry gets the same seed.
 struct EpisodeSeeds(Option<ChaCha8Rng>);
 
 impl EpisodeSeeds {
-    fn next(&mut self, seed: Option<u64>, env: &str) -> PyResult<u64> {
-        match (seed, self.0.as_mut()) {
-            (Some(s), _) => {
-                self.0 = Some(ChaCha8Rng::seed_from_u64(s));
-                Ok(s)
+    /// The seed of the next episode and the stream after it, not yet committed.
+    fn peek(&self, seed: Option<u64>, env: &str) -> PyResult<(u64, ChaCha8Rng)> {
+        match (seed, self.0.as_ref()) {
+            (Some(s), _) => Ok((s, ChaCha8Rng::seed_from_u64(s))),
+            (None, Some(rng)) => {
+                let mut rng = rng.clone();
+                Ok((rng.next_u64(), rng))
             }
-            (None, Some(rng)) => Ok(rng.next_u64()),
             (None, None) => Err(PyValueError::new_err(format!(
                 "env `{env}`: the first reset needs a seed"
             ))),
@@ -274,10 +276,11 @@ impl EnvCore {
     ) -> PyResult<(Bound<'py, PyByteArray>, u64)> {
         guarded(&self.what, || {
             let mut st = lock(&self.state, &self.what)?;
-            let seed = st.seeds.next(seed, &self.spec.name)?;
+            let (seed, stream) = st.seeds.peek(seed, &self.spec.name)?;
             let task = task_spec(goal, initial_state);
             let env = &mut st.env;
             let obs = py.detach(|| env.reset(seed, &task)).map_err(moc_err)?;
+            st.seeds.0 = Some(stream);
             st.needs_reset = false;
             Ok((f32_bytes(py, &obs), seed))
         })
@@ -339,14 +342,17 @@ pub struct VecEnvCore {
     what: String,
 }
 
-/// One copy's step result, its final step if it ended, and the seed of its new episode.
+/// One copy's step result and, if its episode ended, the first observation and seed of the
+/// next one (and why its pending task was refused, if it was).
 struct CopyStep {
     step: Step,
     reset: Option<(Vec<f32>, u64)>,
+    rejected: Option<String>,
 }
 
 fn step_copy(c: &mut Copy, action: &[f32], name: &str) -> Result<CopyStep, MocError> {
     let step = c.env.step(action)?;
+    let mut rejected = None;
     let reset = if step.done() {
         let seed = match c.seeds.0.as_mut() {
             Some(rng) => rng.next_u64(),
@@ -357,11 +363,24 @@ fn step_copy(c: &mut Copy, action: &[f32], name: &str) -> Result<CopyStep, MocEr
             }
         };
         let task = std::mem::take(&mut c.next_task);
-        Some((c.env.reset(seed, &task)?, seed))
+        match c.env.reset(seed, &task) {
+            Ok(obs) => Some((obs, seed)),
+            // The pending task is refused (e.g. inside a wall): the episode runs on the env's
+            // own distribution, and the step reports why.
+            Err(e) if task != TaskSpec::default() => {
+                rejected = Some(e.to_string());
+                Some((c.env.reset(seed, &TaskSpec::default())?, seed))
+            }
+            Err(e) => return Err(e),
+        }
     } else {
         None
     };
-    Ok(CopyStep { step, reset })
+    Ok(CopyStep {
+        step,
+        reset,
+        rejected,
+    })
 }
 
 #[pymethods]
@@ -428,9 +447,11 @@ impl VecEnvCore {
             let c = st.copies.get_mut(index).ok_or_else(|| {
                 PyValueError::new_err(format!("index {index}: there are {n} copies"))
             })?;
-            let seed = c.seeds.next(seed, &self.spec.name)?;
+            let (seed, stream) = c.seeds.peek(seed, &self.spec.name)?;
             let task = task_spec(goal, initial_state);
-            let obs = py.detach(|| c.env.reset(seed, &task)).map_err(moc_err)?;
+            let env = &mut c.env;
+            let obs = py.detach(|| env.reset(seed, &task)).map_err(moc_err)?;
+            c.seeds.0 = Some(stream);
             c.started = true;
             Ok((f32_bytes(py, &obs), seed))
         })
@@ -511,6 +532,7 @@ impl VecEnvCore {
             let (mut term, mut trunc, mut success) = (vec![], vec![], vec![]);
             let (mut achieved, mut desired) = (vec![], vec![]);
             let (mut done, mut reset_seed) = (vec![], vec![]);
+            let mut rejected = vec![];
             for (i, cs) in steps.iter().enumerate() {
                 let s = &cs.step;
                 match &cs.reset {
@@ -521,6 +543,9 @@ impl VecEnvCore {
                         reset_seed.push(*seed);
                     }
                     None => obs.extend_from_slice(&s.obs),
+                }
+                if let Some(why) = &cs.rejected {
+                    rejected.push((i, why.clone()));
                 }
                 reward.push(s.reward);
                 frac.push(s.info.fractional_success);
@@ -542,6 +567,7 @@ impl VecEnvCore {
             d.set_item("done", done)?;
             d.set_item("final_obs", f32_bytes(py, &final_obs))?;
             d.set_item("reset_seed", reset_seed)?;
+            d.set_item("task_rejected", rejected)?;
             Ok(d)
         })
     }

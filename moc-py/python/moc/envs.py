@@ -119,7 +119,9 @@ class MocVecEnv(VectorEnv):
     ``infos["final_obs"]`` / ``infos["final_info"]`` (masks ``_final_obs`` / ``_final_info``)
     hold the last one. Copy ``i`` reset with seed ``s`` runs exactly as ``make(name)`` reset
     with ``s`` and then reset without a seed at every episode end. ``set_next_task(i, task)``
-    sets the task of copy ``i``'s next automatic reset.
+    sets the task of copy ``i``'s next automatic reset; if the env refuses it there, the copy
+    starts an episode of the env's own distribution and ``infos["task_rejected"][i]`` says
+    why.
     """
 
     def __init__(self, name: str, num_envs: int, *, threads: int | None = None, **config):
@@ -210,6 +212,8 @@ class MocVecEnv(VectorEnv):
             infos["final_obs"], infos["_final_obs"] = final_obs, mask
             infos["final_info"], infos["_final_info"] = final_info, mask.copy()
             infos["reset_seed"] = dict(zip(done, out["reset_seed"]))
+        if out["task_rejected"]:
+            infos["task_rejected"] = dict(out["task_rejected"])
         return obs, reward, terminated, truncated, infos
 
     def __repr__(self) -> str:

@@ -39,14 +39,14 @@ class RunResult:
 def _shard(shard):
     if shard is None:
         return None
-    if isinstance(shard, str):
-        try:
-            i, n = (int(x) for x in shard.split("/"))
-        except ValueError:
-            raise ValueError(f"shard {shard}: expected i/n with 0 <= i < n (e.g. 0/4)") from None
-        return i, n
-    i, n = shard
-    return int(i), int(n)
+    bad = ValueError(f"shard {shard}: expected i/n with 0 <= i < n (e.g. 0/4)")
+    try:
+        i, n = (int(x) for x in (shard.split("/") if isinstance(shard, str) else shard))
+    except (TypeError, ValueError):
+        raise bad from None
+    if not 0 <= i < n:
+        raise bad
+    return i, n
 
 
 def run(
@@ -60,7 +60,7 @@ def run(
     built-in quickstart): validates it, runs (this ``shard`` ``"i/n"`` of) the sweep,
     resuming what is unfinished in ``out``, and writes ``out/report.md``. Blocks until done,
     with the GIL released."""
-    if jobs is not None and (not isinstance(jobs, int) or jobs < 0):
+    if jobs is not None and (not isinstance(jobs, int) or jobs < 1):
         raise ValueError(f"jobs: expected a positive integer, got {jobs!r}")
     r = _moc.run(
         None if manifest is None else os.fspath(manifest),

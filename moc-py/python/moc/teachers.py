@@ -151,7 +151,8 @@ class TeacherWrapper(gym.Wrapper):
     ``reset`` asks the teacher for a task and resets the env on it; a task the env refuses
     (``TaskRejected``) is reported with ``teacher.task_rejected`` and another one is asked for,
     at most ``max_rejections`` times, after which the episode runs on the env's own
-    distribution (and is not reported). When an episode ends, ``teacher.update`` gets its
+    distribution (and is not reported); ``info["rejected"]`` lists the refused tasks. When an
+    episode ends, ``teacher.update`` gets its
     outcome: the return summed in float32, the last step's fractional success, success,
     observation and achieved goal. A task given explicitly in ``options["task"]`` is used as
     is and not reported. ``info["task"]`` is the episode's task.
@@ -169,7 +170,6 @@ class TeacherWrapper(gym.Wrapper):
         self._task = None
         self._return = np.float32(0.0)
         self._length = 0
-        self.rejected = 0
 
     def reset(self, *, seed=None, options=None):
         options = dict(options or {})
@@ -178,19 +178,22 @@ class TeacherWrapper(gym.Wrapper):
             self._task = None
             obs, info = self.env.reset(seed=seed, options=options)
             return obs, info
+        rejected = []
         for _ in range(self.max_rejections):
             proposal = self.teacher.propose()
             try:
                 obs, info = self.env.reset(seed=seed, options={**options, "task": proposal})
             except TaskRejected:
                 self.teacher.task_rejected(proposal)
-                self.rejected += 1
+                rejected.append(proposal)
                 continue
             self._task = proposal
-            info["task"] = proposal
+            info["task"], info["rejected"] = proposal, rejected
             return obs, info
         self._task = None
-        return self.env.reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        info["rejected"] = rejected
+        return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
