@@ -51,6 +51,7 @@ fn run_args(manifest: &Path, out: &Path) -> RunArgs {
         jobs: Some(2),
         shard: None,
         resume: false,
+        no_report: false,
     }
 }
 

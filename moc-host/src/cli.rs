@@ -38,6 +38,54 @@ pub enum Command {
     Report(ReportArgs),
     /// Benchmarks printed as ratios against a reference measured in the same run.
     Bench(BenchArgs),
+    /// Run a manifest on Slurm: one array task per shard, then the report (`moc slurm status
+    /// DIR`: where it stands).
+    Slurm(SlurmArgs),
+}
+
+/// `moc slurm ...`.
+#[derive(Args, Debug, Clone)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct SlurmArgs {
+    /// `status DIR`.
+    #[command(subcommand)]
+    pub command: Option<SlurmCommand>,
+    /// Manifest file (TOML), validated like `moc run` before anything is submitted.
+    #[arg(required = true)]
+    pub manifest: Option<PathBuf>,
+    /// Output directory, on a filesystem every node sees.
+    #[arg(long, required = true)]
+    pub out: Option<PathBuf>,
+    /// Number of shards, one array task each (default: one per run).
+    #[arg(long)]
+    pub shards: Option<usize>,
+    /// Slurm partition (over the manifest's `[slurm] partition`).
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Time limit per array task, e.g. `2:00:00` or `1-12:00:00`.
+    #[arg(long)]
+    pub time: Option<String>,
+    /// CPUs per array task, also its number of parallel runs.
+    #[arg(long)]
+    pub cpus_per_task: Option<usize>,
+    /// Submit again the shards of DIR that have unfinished runs (they continue from their
+    /// checkpoints).
+    #[arg(long)]
+    pub resume: bool,
+    /// Print the two scripts; write and submit nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+/// `moc slurm status`.
+#[derive(Subcommand, Debug, Clone)]
+pub enum SlurmCommand {
+    /// Done / running / waiting / failed / interrupted runs of DIR, from its run directories
+    /// and `squeue`.
+    Status {
+        /// Output directory of a `moc slurm` submission.
+        dir: PathBuf,
+    },
 }
 
 /// `moc env ...`.
@@ -108,6 +156,9 @@ pub struct RunArgs {
     /// Continue unfinished runs from their checkpoints and skip finished ones.
     #[arg(long)]
     pub resume: bool,
+    /// Do not write the report (a Slurm array task: `moc slurm` reports once after the array).
+    #[arg(long)]
+    pub no_report: bool,
 }
 
 /// `moc report ...`.
@@ -173,7 +224,63 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run(args) => crate::runner::cli_run(&args),
         Command::Report(args) => crate::report::cli_report(&args),
         Command::Bench(args) => crate::bench::cli_bench(&args),
+        Command::Slurm(args) => slurm_command(args, cli.plugins),
     }
+}
+
+fn slurm_command(args: SlurmArgs, plugins: Vec<PathBuf>) -> anyhow::Result<()> {
+    use crate::slurm::{SubmitOptions, SubmitOutcome};
+    if let Some(SlurmCommand::Status { dir }) = &args.command {
+        println!("{}", crate::slurm::status::sweep_status(dir)?);
+        return Ok(());
+    }
+    let (Some(manifest), Some(out)) = (args.manifest, args.out) else {
+        anyhow::bail!("moc slurm: give MANIFEST and --out DIR (or `moc slurm status DIR`)");
+    };
+    let outcome = crate::slurm::submit(&SubmitOptions {
+        manifest,
+        out: out.clone(),
+        plugins,
+        shards: args.shards,
+        partition: args.partition,
+        time: args.time,
+        cpus_per_task: args.cpus_per_task,
+        resume: args.resume,
+        dry_run: args.dry_run,
+    })?;
+    match outcome {
+        SubmitOutcome::DryRun { scripts } => {
+            for (path, text) in scripts {
+                println!("# {}\n{text}", path.display());
+            }
+            eprintln!("moc: dry run: nothing written, nothing submitted");
+        }
+        SubmitOutcome::AllDone { runs } => {
+            eprintln!(
+                "moc: all {runs} runs of {} are done; nothing submitted",
+                out.display()
+            );
+        }
+        SubmitOutcome::Submitted {
+            submission: s,
+            unfinished,
+            runs,
+        } => {
+            println!("array job {}", s.array_job);
+            println!("report job {}", s.report_job);
+            eprintln!(
+                "moc: array job {} runs shard(s) {} of {} ({unfinished} of {runs} runs); report job {} \
+                 writes {} after it; `moc slurm status {}` shows where it stands",
+                s.array_job,
+                crate::slurm::script::array_spec(&s.tasks),
+                s.shards,
+                s.report_job,
+                out.join("report.md").display(),
+                out.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 fn print_plugins(json: bool) -> anyhow::Result<()> {

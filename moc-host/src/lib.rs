@@ -9,6 +9,7 @@ pub mod fsutil;
 pub mod moc;
 pub mod report;
 pub mod runner;
+pub mod slurm;
 pub mod train;
 
 /// Force-links the built-in plugin crates so their registrations exist in this binary.

@@ -1,6 +1,7 @@
 //! `moc report`: merges run directories (also shards from several machines) into
 //! `DIR/report.md` with summary tables, Welch tests against the reference method, the failed
-//! runs and plots (learning curves, state-visitation heat maps, generated subgoals). The
+//! runs, the Slurm array tasks that left runs unfinished (a `moc slurm` sweep) and plots
+//! (learning curves, state-visitation heat maps, generated subgoals). The
 //! output depends only on the runs' metrics and snapshots (never on wall times or paths), so
 //! the same runs give the same report however they were sharded.
 
@@ -493,6 +494,38 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
         let _ = writeln!(md, "## Unfinished runs\n");
         for r in unfinished {
             let _ = writeln!(md, "- {} ({})", r.plan.id, r.state);
+        }
+        md.push('\n');
+    }
+    // A sweep run by `moc slurm`: which array task left which runs unfinished, and how it ended.
+    let tasks = crate::slurm::status::task_problems(
+        dir,
+        merged.runs.values().map(|r| (&r.plan, r.state.as_str())),
+    )?;
+    if !tasks.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Slurm array tasks with unfinished runs\n\n| array task | runs not done | how the task ended | log |\n|---|---|---|---|"
+        );
+        for t in tasks {
+            let runs: Vec<String> = t
+                .runs
+                .iter()
+                .map(|(id, st)| format!("{id} ({st})"))
+                .collect();
+            let log = t
+                .log
+                .strip_prefix(dir)
+                .unwrap_or(&t.log)
+                .display()
+                .to_string();
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {log} |",
+                t.task,
+                runs.join(", "),
+                t.ending.replace('|', "\\|")
+            );
         }
         md.push('\n');
     }

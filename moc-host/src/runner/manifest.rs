@@ -126,6 +126,9 @@ pub struct Manifest {
     pub reference: Option<String>,
     /// Methods.
     pub methods: Vec<Method>,
+    /// Extra `#SBATCH` lines for `moc slurm` (the `[slurm]` table); not part of the sweep.
+    #[serde(default)]
+    pub slurm: Vec<crate::slurm::Directive>,
 }
 
 /// One expanded run.
@@ -388,6 +391,7 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
             "agent",
             "reference",
             "methods",
+            "slurm",
         ],
     )?;
     let need = |k: &str| root.get(k).ok_or_else(|| ctx.err(k, "missing (required)"));
@@ -568,6 +572,11 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
         methods.push(method);
     }
 
+    let slurm = match root.get("slurm") {
+        Some(v) => crate::slurm::parse_table(ctx.table("slurm", v)?)
+            .map_err(|(path, message)| ctx.err(path, message))?,
+        None => Vec::new(),
+    };
     let manifest_partial = Manifest {
         name,
         seeds,
@@ -581,6 +590,7 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
         agent,
         reference: None,
         methods,
+        slurm,
     };
     let expanded_names = manifest_partial.method_names();
     let reference = match root.get("reference") {
@@ -1055,6 +1065,14 @@ impl Manifest {
             })
             .collect();
         root.insert("methods".into(), methods.into());
+        if !self.slurm.is_empty() {
+            let table: Map<String, Value> = self
+                .slurm
+                .iter()
+                .map(|d| (d.option.clone(), d.toml_value()))
+                .collect();
+            root.insert("slurm".into(), table.into());
+        }
         toml::to_string(&Value::Object(root)).expect("manifest serialises to TOML")
     }
 }

@@ -145,13 +145,17 @@ pub fn cli_run(args: &crate::cli::RunArgs) -> anyhow::Result<()> {
             .unwrap_or(1)
     });
     let summary = run_sweep(&prepared, &out, jobs, shard)?;
-    crate::report::write_report(&out, &[])?;
+    let report = if args.no_report {
+        "not written (--no-report)".to_string()
+    } else {
+        crate::report::write_report(&out, &[])?;
+        out.join("report.md").display().to_string()
+    };
     eprintln!(
-        "moc: {} run(s) done, {} skipped (finished before), {} failed; report: {}",
+        "moc: {} run(s) done, {} skipped (finished before), {} failed; report: {report}",
         summary.done,
         summary.skipped,
         summary.failed.len(),
-        out.join("report.md").display()
     );
     if !summary.failed.is_empty() {
         eprintln!(
@@ -189,23 +193,7 @@ pub fn run_sweep(
     jobs: usize,
     shard: Option<(usize, usize)>,
 ) -> anyhow::Result<SweepSummary> {
-    let sweep_json = serde_json::to_string_pretty(&p.expanded)?;
-    let sweep_path = out.join("sweep.json");
-    if sweep_path.exists() {
-        let old = std::fs::read_to_string(&sweep_path)
-            .with_context(|| format!("{}: cannot read", sweep_path.display()))?;
-        if old != sweep_json {
-            anyhow::bail!(
-                "{}: holds a different sweep than this manifest; pick another --out (or delete it)",
-                out.display()
-            );
-        }
-    }
-    std::fs::create_dir_all(out.join("runs"))
-        .with_context(|| format!("{}: cannot create", out.display()))?;
-    write_atomic(&out.join("manifest.toml"), p.manifest.to_toml().as_bytes())?;
-    write_atomic(&sweep_path, sweep_json.as_bytes())?;
-
+    init_out_dir(p, out)?;
     let selected: Vec<&RunPlan> = p
         .expanded
         .runs
@@ -247,6 +235,34 @@ pub fn run_sweep(
     Ok(summary)
 }
 
+/// Refuses an output directory that holds a different sweep (writes nothing).
+pub fn check_out_dir(p: &Prepared, out: &Path) -> anyhow::Result<()> {
+    let sweep_json = serde_json::to_string_pretty(&p.expanded)?;
+    let sweep_path = out.join("sweep.json");
+    if sweep_path.exists() {
+        let old = std::fs::read_to_string(&sweep_path)
+            .with_context(|| format!("{}: cannot read", sweep_path.display()))?;
+        if old != sweep_json {
+            anyhow::bail!(
+                "{}: holds a different sweep than this manifest; pick another --out (or delete it)",
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Makes `out` the output directory of this sweep: refuses a directory holding a different
+/// sweep, creates `out/runs/` and writes `manifest.toml` and `sweep.json`.
+pub fn init_out_dir(p: &Prepared, out: &Path) -> anyhow::Result<()> {
+    check_out_dir(p, out)?;
+    std::fs::create_dir_all(out.join("runs"))
+        .with_context(|| format!("{}: cannot create", out.display()))?;
+    write_atomic(&out.join("manifest.toml"), p.manifest.to_toml().as_bytes())?;
+    let sweep_json = serde_json::to_string_pretty(&p.expanded)?;
+    write_atomic(&out.join("sweep.json"), sweep_json.as_bytes())
+}
+
 /// The text of a panic payload.
 pub fn panic_message(p: &Box<dyn std::any::Any + Send>) -> String {
     if let Some(s) = p.downcast_ref::<&str>() {
@@ -258,7 +274,8 @@ pub fn panic_message(p: &Box<dyn std::any::Any + Send>) -> String {
     }
 }
 
-fn read_status(dir: &Path) -> Option<Status> {
+/// The `status.json` of run directory `dir`, if it has a readable one.
+pub fn read_status(dir: &Path) -> Option<Status> {
     let text = std::fs::read_to_string(dir.join("status.json")).ok()?;
     serde_json::from_str(&text).ok()
 }
@@ -337,6 +354,18 @@ fn execute(plan: &RunPlan, spec: &EnvSpec, dir: &Path, bar: &ProgressBar) -> any
         ),
         Err(_) => None,
     };
+    if let Some(c) = &resume {
+        // Said in the log too (a Slurm task's log has no progress bars).
+        let line = format!(
+            "moc: {}: continuing from its checkpoint at {} env steps",
+            plan.id, c.checkpoint.env_steps
+        );
+        if bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            bar.println(line);
+        }
+    }
     let (rows, visits, episodes, steps_seen) = resume
         .as_ref()
         .map(|c| (c.metrics_rows, c.visit_lines, c.episodes, c.steps_seen))
