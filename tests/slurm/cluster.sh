@@ -1,17 +1,17 @@
 #!/usr/bin/env bash
 # A single-node Slurm cluster on this machine for the Slurm test (tests/slurm.rs), as root.
 #
-#   tests/slurm/cluster.sh start   install slurm-wlm + munge if missing (apt), start munged,
-#                                  slurmctld and slurmd with a private slurm.conf for this host,
-#                                  wait until `sinfo` shows the node idle
-#   tests/slurm/cluster.sh stop    stop the daemons `start` started, by their pids
+#   conf=$(tests/slurm/cluster.sh start)
+#       installs slurm-wlm + munge if missing (apt), starts munged, slurmctld and slurmd with a
+#       private slurm.conf for this host, waits until `sinfo` shows the node idle, and prints
+#       the SLURM_CONF to export for Slurm's commands (`export SLURM_CONF=$conf`)
+#   tests/slurm/cluster.sh stop
+#       stops the daemons `start` started, by their pids
 #
 # Everything lives under $MOC_SLURM_STATE (default /tmp/moc-slurm): slurm.conf, spool, state,
-# logs and the pid files of the daemons started here. /etc/slurm is not touched: Slurm's
-# commands find the cluster through SLURM_CONF, which the caller exports:
-#   export SLURM_CONF=$MOC_SLURM_STATE/slurm.conf
-# A Slurm that already answers `sinfo` (with the caller's SLURM_CONF) is used as it is: `start`
-# starts nothing and `stop` stops nothing.
+# logs and the pid files of the daemons started here; /etc/slurm is not touched. A Slurm that
+# already answers `sinfo` is used as it is: `start` starts nothing (and prints the caller's
+# SLURM_CONF, maybe empty: the system's), `stop` stops nothing.
 set -euo pipefail
 
 state=${MOC_SLURM_STATE:-/tmp/moc-slurm}
@@ -50,10 +50,12 @@ start() {
   fi
   if [ -e "$(pidfile slurmctld)" ] && kill -0 "$(cat "$(pidfile slurmctld)")" 2>/dev/null; then
     log "already started (pid files in $state)"
+    echo "$conf"
     return 0
   fi
   if command -v sinfo >/dev/null && sinfo >/dev/null 2>&1; then
     log "a Slurm cluster already answers sinfo: using it, starting nothing"
+    echo "${SLURM_CONF:-}"
     return 0
   fi
   local missing=()
@@ -62,15 +64,15 @@ start() {
   done
   if [ ${#missing[@]} -gt 0 ]; then
     log "installing ${missing[*]}"
-    apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}"
+    apt-get update -qq >&2
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >&2
   fi
   mkdir -p "$state"/ctld "$state"/slurmd
   local host
   host=$(hostname -s)
 
   # munge: the package creates a key; its daemon is not started in a container.
-  [ -s /etc/munge/munge.key ] || mungekey -c
+  [ -s /etc/munge/munge.key ] || mungekey -c >&2
   mkdir -p /run/munge /var/log/munge /var/lib/munge
   chown -R munge:munge /etc/munge /run/munge /var/log/munge /var/lib/munge
   if munge -n 2>/dev/null | unmunge >/dev/null 2>&1; then
@@ -80,13 +82,14 @@ start() {
     wait_for 10 munged sh -c 'munge -n | unmunge'
   fi
 
-  # slurm.conf: this host is controller and only node, with the CPUs and memory slurmd sees.
+  # slurm.conf: this host is controller and only node, with the CPUs and memory slurmd sees,
+  # reached on the loopback address (a CI container's hostname may not resolve).
   local node
-  node=$(slurmd -C | head -1)
+  node="$(slurmd -C | head -1) NodeAddr=127.0.0.1"
   cat >"$conf" <<EOF
 # Written by tests/slurm/cluster.sh: a single-node cluster for moc's Slurm test.
 ClusterName=moc-test
-SlurmctldHost=$host
+SlurmctldHost=$host(127.0.0.1)
 SlurmUser=root
 SlurmdUser=root
 AuthType=auth/munge
@@ -116,6 +119,7 @@ EOF
   start_daemon slurmd slurmd -D
   wait_for 30 "the node to be idle" node_idle
   log "up: $(sinfo --noheader --format='%P %D %t %C' | head -1) (SLURM_CONF=$conf)"
+  echo "$conf"
 }
 
 stop() {

@@ -204,10 +204,8 @@ pub fn parse_table(table: &Map<String, Value>) -> Result<Vec<Directive>, (String
         match (option.as_str(), &value) {
             ("time" | "time-min", Some(v)) => check_time(v).map_err(|m| (path.clone(), m))?,
             ("partition", Some(v)) => check_partition(v).map_err(|m| (path.clone(), m))?,
-            ("cpus-per-task", Some(v)) => {
-                if !v.parse::<usize>().is_ok_and(|n| n > 0) {
-                    return Err((path, format!("expected a positive integer, got {v:?}")));
-                }
+            ("cpus-per-task", Some(v)) if !v.parse::<usize>().is_ok_and(|n| n > 0) => {
+                return Err((path, format!("expected a positive integer, got {v:?}")));
             }
             ("time" | "time-min" | "partition" | "cpus-per-task", None) => {
                 return Err((path, format!("`{option}` needs a value")));
