@@ -256,6 +256,32 @@ fn invalid_input_is_the_same_one_line_error_as_moc_run_and_submits_nothing() {
 }
 
 #[test]
+fn the_slurm_table_round_trips_and_is_not_part_of_the_sweep() {
+    moc_host::link_builtin_plugins();
+    use moc_host::runner::manifest::parse;
+    let base = Path::new(".");
+    let m = parse("m.toml", FAKE_MANIFEST, base).unwrap();
+    let lines: Vec<String> = m.slurm.iter().map(|d| d.line()).collect();
+    assert_eq!(
+        lines,
+        ["#SBATCH --account=proj", "#SBATCH --mem-per-cpu=1G"]
+    );
+    let canonical = m.to_toml();
+    assert_eq!(parse("again.toml", &canonical, base).unwrap(), m);
+    // Site settings may change between a submission and its --resume: same sweep.json.
+    let other = FAKE_MANIFEST.replace("account = \"proj\"", "qos = \"long\"\nexclusive = true");
+    let without = FAKE_MANIFEST.split("[slurm]").next().unwrap();
+    let (a, b) = (
+        parse("a", &other, base).unwrap(),
+        parse("b", without, base).unwrap(),
+    );
+    assert_eq!(a.slurm.len(), 3);
+    assert!(b.slurm.is_empty());
+    assert_eq!(a.expand(), m.expand());
+    assert_eq!(b.expand(), m.expand());
+}
+
+#[test]
 fn dry_run_prints_both_scripts_and_writes_nothing() {
     let tmp = tempfile::tempdir().unwrap();
     let fake = fake_slurm(tmp.path());
