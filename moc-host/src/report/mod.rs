@@ -5,6 +5,7 @@
 //! the same runs give the same report however they were sharded.
 
 pub mod plots;
+pub mod rliable;
 pub mod stats;
 
 use std::collections::BTreeMap;
