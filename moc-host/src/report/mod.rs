@@ -4,6 +4,7 @@
 //! output depends only on the runs' metrics and snapshots (never on wall times or paths), so
 //! the same runs give the same report however they were sharded.
 
+pub mod claims;
 pub mod plots;
 pub mod rliable;
 pub mod stats;
