@@ -155,12 +155,15 @@ pub struct Judged {
     pub evidence: Vec<Evidence>,
 }
 
+/// Per-run scores of `(method, task, metric)`, `None` when the method did not run the task.
+pub type ScoreLookup<'a> = &'a dyn Fn(&str, &str, Metric) -> Option<Vec<f64>>;
+
 /// Judges `claim` with per-run scores from `scores(method, task, metric)` (`None` when the
 /// method did not run that task). An error names a method or task without runs.
 pub fn judge(
     claim: &Claim,
     all_tasks: &[String],
-    scores: &dyn Fn(&str, &str, Metric) -> Option<Vec<f64>>,
+    scores: ScoreLookup,
     bootstrap: &Bootstrap,
 ) -> anyhow::Result<Judged> {
     let tasks = if claim.tasks.is_empty() {
