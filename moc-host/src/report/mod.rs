@@ -5,7 +5,9 @@
 //! output depends only on the runs' metrics and snapshots (never on wall times or paths), so
 //! the same runs give the same report however they were sharded.
 
+pub mod claims;
 pub mod plots;
+pub mod rliable;
 pub mod stats;
 
 use std::collections::BTreeMap;
