@@ -757,9 +757,9 @@ fn load_plugin(path: PathBuf) -> PyResult<String> {
 }
 
 /// Runs a manifest (`None`: the built-in quickstart) exactly as `moc run`, with the GIL
-/// released; returns `(out, report, done, skipped, failed)`.
+/// released; returns `(out, report or None, done, skipped, failed)`.
 #[pyfunction]
-#[pyo3(signature = (manifest=None, out=None, jobs=None, shard=None))]
+#[pyo3(signature = (manifest=None, out=None, jobs=None, shard=None, no_report=false))]
 #[allow(clippy::type_complexity)]
 fn run(
     py: Python<'_>,
@@ -767,20 +767,22 @@ fn run(
     out: Option<PathBuf>,
     jobs: Option<usize>,
     shard: Option<(usize, usize)>,
-) -> PyResult<(String, String, usize, usize, Vec<(String, String)>)> {
+    no_report: bool,
+) -> PyResult<(String, Option<String>, usize, usize, Vec<(String, String)>)> {
     guarded("moc.run", || {
         let request = moc_host::runner::RunRequest {
             manifest,
             out,
             jobs,
             shard,
+            no_report,
         };
         let r = py
             .detach(|| moc_host::runner::run_manifest(&request))
             .map_err(host_err)?;
         Ok((
             r.out.display().to_string(),
-            r.report.display().to_string(),
+            r.report.map(|p| p.display().to_string()),
             r.summary.done,
             r.summary.skipped,
             r.summary.failed,

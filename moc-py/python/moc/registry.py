@@ -30,7 +30,7 @@ class RunResult:
     """What ``moc.run`` did."""
 
     out: str
-    report: str
+    report: str | None
     done: int
     skipped: int
     failed: list[tuple[str, str]] = field(default_factory=list)
@@ -55,11 +55,12 @@ def run(
     *,
     jobs: int | None = None,
     shard=None,
+    no_report: bool = False,
 ) -> RunResult:
     """Runs a manifest exactly as ``moc run MANIFEST --out OUT`` (``manifest=None``: the
     built-in quickstart): validates it, runs (this ``shard`` ``"i/n"`` of) the sweep,
-    resuming what is unfinished in ``out``, and writes ``out/report.md``. Blocks until done,
-    with the GIL released."""
+    resuming what is unfinished in ``out``, and writes ``out/report.md`` (unless
+    ``no_report``, as ``--no-report``). Blocks until done, with the GIL released."""
     if jobs is not None and (not isinstance(jobs, int) or jobs < 1):
         raise ValueError(f"jobs: expected a positive integer, got {jobs!r}")
     r = _moc.run(
@@ -67,5 +68,6 @@ def run(
         None if out is None else os.fspath(out),
         jobs,
         _shard(shard),
+        bool(no_report),
     )
     return RunResult(*r[:4], failed=list(r[4]))
