@@ -197,3 +197,35 @@ def test_works_under_gymnasium_wrappers():
     for _ in range(5):
         *_, truncated, _ = env.step(env.action_space.sample())
     assert truncated
+
+
+SHARED_ENV_THREADS = """
+import threading, numpy as np, moc
+env = moc.make("trifinger/reaching", episode_length=1000)
+venv = moc.make_vec("trifinger/reaching", 2, episode_length=1000)
+env.reset(seed=0)
+venv.reset(seed=0)
+def stepper():
+    for _ in range(150):
+        env.step(np.zeros(9, dtype=np.float32))
+        venv.step(np.zeros((2, 9), dtype=np.float32))
+def sampler():
+    for k in range(150):
+        env.sample_task(k)
+        venv.set_next_task(0, None)
+threads = [threading.Thread(target=f) for f in (stepper, sampler, stepper)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+print("done")
+"""
+
+
+def test_threads_sharing_an_env_do_not_deadlock():
+    # A thread waiting for an env's lock must not hold the GIL that the stepping thread (which
+    # holds the lock, stepping without the GIL) needs back. In a subprocess with a timeout, so
+    # that a deadlock fails the test instead of hanging it.
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", SHARED_ENV_THREADS], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0 and "done" in out.stdout, out.stderr
