@@ -95,6 +95,18 @@ fn lock<'a, T>(m: &'a Mutex<T>, what: &str) -> PyResult<MutexGuard<'a, T>> {
     })
 }
 
+/// Runs `f` on the locked `state` with the GIL released. A thread waiting for the lock thus
+/// never holds the GIL, so the thread that holds the lock (stepping without the GIL) can always
+/// take the GIL back: two Python threads sharing an env cannot deadlock.
+fn with_state<T: Send, R: Send>(
+    py: Python<'_>,
+    state: &Mutex<T>,
+    what: &str,
+    f: impl FnOnce(&mut T) -> PyResult<R> + Send,
+) -> PyResult<R> {
+    py.detach(|| f(&mut *lock(state, what)?))
+}
+
 fn parse_json(what: &str, text: &str) -> PyResult<serde_json::Value> {
     serde_json::from_str(text).map_err(|e| PyValueError::new_err(format!("{what}: not JSON: {e}")))
 }
@@ -275,13 +287,15 @@ impl EnvCore {
         initial_state: Option<Vec<f32>>,
     ) -> PyResult<(Bound<'py, PyByteArray>, u64)> {
         guarded(&self.what, || {
-            let mut st = lock(&self.state, &self.what)?;
-            let (seed, stream) = st.seeds.peek(seed, &self.spec.name)?;
             let task = task_spec(goal, initial_state);
-            let env = &mut st.env;
-            let obs = py.detach(|| env.reset(seed, &task)).map_err(moc_err)?;
-            st.seeds.0 = Some(stream);
-            st.needs_reset = false;
+            let name = &self.spec.name;
+            let (obs, seed) = with_state(py, &self.state, &self.what, |st| {
+                let (seed, stream) = st.seeds.peek(seed, name)?;
+                let obs = st.env.reset(seed, &task).map_err(moc_err)?;
+                st.seeds.0 = Some(stream);
+                st.needs_reset = false;
+                Ok((obs, seed))
+            })?;
             Ok((f32_bytes(py, &obs), seed))
         })
     }
@@ -290,27 +304,28 @@ impl EnvCore {
     fn step<'py>(&self, py: Python<'py>, action: &Bound<'py, PyAny>) -> PyResult<StepTuple<'py>> {
         guarded(&self.what, || {
             let action = f32_vec(py, action, "action")?;
-            let mut st = lock(&self.state, &self.what)?;
-            if st.needs_reset {
-                return Err(PyRuntimeError::new_err(format!(
-                    "{}: step() before reset() or after the episode ended; call reset()",
-                    self.what
-                )));
-            }
-            let env = &mut st.env;
-            let step = py.detach(|| env.step(&action)).map_err(moc_err)?;
-            st.needs_reset = step.done();
+            let what = &self.what;
+            let step = with_state(py, &self.state, what, |st| {
+                if st.needs_reset {
+                    return Err(PyRuntimeError::new_err(format!(
+                        "{what}: step() before reset() or after the episode ended; call reset()"
+                    )));
+                }
+                let step = st.env.step(&action).map_err(moc_err)?;
+                st.needs_reset = step.done();
+                Ok(step)
+            })?;
             Ok(step_tuple(py, &step))
         })
     }
 
     /// A task of the env's own distribution, drawn with `seed`: `(goal, initial_state)`.
-    fn sample_task(&self, seed: u64) -> PyResult<TaskParts> {
+    fn sample_task(&self, py: Python<'_>, seed: u64) -> PyResult<TaskParts> {
         guarded(&self.what, || {
-            let st = lock(&self.state, &self.what)?;
-            Ok(task_parts(
-                st.env.sample_task(&mut ChaCha8Rng::seed_from_u64(seed)),
-            ))
+            let task = with_state(py, &self.state, &self.what, |st| {
+                Ok(st.env.sample_task(&mut ChaCha8Rng::seed_from_u64(seed)))
+            })?;
+            Ok(task_parts(task))
         })
     }
 }
@@ -339,6 +354,7 @@ pub struct VecEnvCore {
     state: Mutex<VecState>,
     spec: EnvSpec,
     pool: rayon::ThreadPool,
+    n: usize,
     what: String,
 }
 
@@ -414,6 +430,7 @@ impl VecEnvCore {
                 what: format!("env `{}` (vector)", spec.name),
                 spec,
                 pool,
+                n,
                 state: Mutex::new(VecState { copies }),
             })
         })
@@ -427,8 +444,8 @@ impl VecEnvCore {
 
     /// Number of copies.
     #[getter]
-    fn num_envs(&self) -> PyResult<usize> {
-        Ok(lock(&self.state, &self.what)?.copies.len())
+    fn num_envs(&self) -> usize {
+        self.n
     }
 
     /// Resets copy `index`; returns `(obs, seed used)`.
@@ -442,17 +459,18 @@ impl VecEnvCore {
         initial_state: Option<Vec<f32>>,
     ) -> PyResult<(Bound<'py, PyByteArray>, u64)> {
         guarded(&self.what, || {
-            let mut st = lock(&self.state, &self.what)?;
-            let n = st.copies.len();
-            let c = st.copies.get_mut(index).ok_or_else(|| {
-                PyValueError::new_err(format!("index {index}: there are {n} copies"))
-            })?;
-            let (seed, stream) = c.seeds.peek(seed, &self.spec.name)?;
             let task = task_spec(goal, initial_state);
-            let env = &mut c.env;
-            let obs = py.detach(|| env.reset(seed, &task)).map_err(moc_err)?;
-            c.seeds.0 = Some(stream);
-            c.started = true;
+            let (n, name) = (self.n, &self.spec.name);
+            let (obs, seed) = with_state(py, &self.state, &self.what, |st| {
+                let c = st.copies.get_mut(index).ok_or_else(|| {
+                    PyValueError::new_err(format!("index {index}: there are {n} copies"))
+                })?;
+                let (seed, stream) = c.seeds.peek(seed, name)?;
+                let obs = c.env.reset(seed, &task).map_err(moc_err)?;
+                c.seeds.0 = Some(stream);
+                c.started = true;
+                Ok((obs, seed))
+            })?;
             Ok((f32_bytes(py, &obs), seed))
         })
     }
@@ -461,6 +479,7 @@ impl VecEnvCore {
     #[pyo3(signature = (index, goal=None, initial_state=None))]
     fn set_next_task(
         &self,
+        py: Python<'_>,
         index: usize,
         goal: Option<Vec<f32>>,
         initial_state: Option<Vec<f32>>,
@@ -468,13 +487,14 @@ impl VecEnvCore {
         guarded(&self.what, || {
             let task = task_spec(goal, initial_state);
             task.validate(&self.spec).map_err(moc_err)?;
-            let mut st = lock(&self.state, &self.what)?;
-            let n = st.copies.len();
-            let c = st.copies.get_mut(index).ok_or_else(|| {
-                PyValueError::new_err(format!("index {index}: there are {n} copies"))
-            })?;
-            c.next_task = task;
-            Ok(())
+            let n = self.n;
+            with_state(py, &self.state, &self.what, |st| {
+                let c = st.copies.get_mut(index).ok_or_else(|| {
+                    PyValueError::new_err(format!("index {index}: there are {n} copies"))
+                })?;
+                c.next_task = task;
+                Ok(())
+            })
         })
     }
 
@@ -490,42 +510,37 @@ impl VecEnvCore {
     ) -> PyResult<Bound<'py, PyDict>> {
         guarded(&self.what, || {
             let actions = f32_vec(py, actions, "actions")?;
-            let mut st = lock(&self.state, &self.what)?;
-            let n = st.copies.len();
-            let a = self.spec.action.dim();
+            let (n, a) = (self.n, self.spec.action.dim());
+            let (what, spec, pool) = (&self.what, &self.spec, &self.pool);
             if actions.len() != n * a {
                 return Err(PyValueError::new_err(format!(
-                    "{}: actions have {} values, expected {n} copies x {a}",
-                    self.what,
+                    "{what}: actions have {} values, expected {n} copies x {a}",
                     actions.len()
                 )));
             }
-            for (i, (c, act)) in st.copies.iter().zip(actions.chunks_exact(a)).enumerate() {
-                if !c.started {
-                    return Err(PyRuntimeError::new_err(format!(
-                        "{}: copy {i} was never reset; call reset()",
-                        self.what
-                    )));
+            let steps = with_state(py, &self.state, what, |st| {
+                for (i, (c, act)) in st.copies.iter().zip(actions.chunks_exact(a)).enumerate() {
+                    if !c.started {
+                        return Err(PyRuntimeError::new_err(format!(
+                            "{what}: copy {i} was never reset; call reset()"
+                        )));
+                    }
+                    spec.check_action(act)
+                        .map_err(|e| moc_err(e.context(format!("env copy {i}"))))?;
                 }
-                self.spec
-                    .check_action(act)
-                    .map_err(|e| moc_err(e.context(format!("env copy {i}"))))?;
-            }
-            let name = &self.spec.name;
-            let copies = &mut st.copies;
-            let results: Vec<Result<CopyStep, MocError>> = py.detach(|| {
-                self.pool.install(|| {
-                    copies
+                let results: Vec<Result<CopyStep, MocError>> = pool.install(|| {
+                    st.copies
                         .par_iter_mut()
                         .zip(actions.par_chunks_exact(a))
-                        .map(|(c, act)| step_copy(c, act, name))
+                        .map(|(c, act)| step_copy(c, act, &spec.name))
                         .collect()
-                })
-            });
-            let mut steps = Vec::with_capacity(n);
-            for (i, r) in results.into_iter().enumerate() {
-                steps.push(r.map_err(|e| moc_err(e.context(format!("env copy {i}"))))?);
-            }
+                });
+                results
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, r)| r.map_err(|e| moc_err(e.context(format!("env copy {i}")))))
+                    .collect::<PyResult<Vec<CopyStep>>>()
+            })?;
             let mut obs = Vec::with_capacity(n * self.spec.observation.dim());
             let mut final_obs = vec![];
             let (mut reward, mut frac) = (Vec::with_capacity(n), Vec::with_capacity(n));
@@ -603,6 +618,7 @@ impl TeacherCore {
     #[staticmethod]
     #[pyo3(signature = (config_json, env, seed, feasible_goal=None, feasible_initial_state=None))]
     fn for_env(
+        py: Python<'_>,
         config_json: &str,
         env: &EnvCore,
         seed: u64,
@@ -610,15 +626,16 @@ impl TeacherCore {
         feasible_initial_state: Option<Vec<f32>>,
     ) -> PyResult<Self> {
         guarded("building the teacher", || {
-            let feasible_task = if feasible_goal.is_some() || feasible_initial_state.is_some() {
-                task_spec(feasible_goal, feasible_initial_state)
-            } else {
-                let st = lock(&env.state, &env.what)?;
-                st.env
-                    .sample_task(&mut ChaCha8Rng::seed_from_u64(moc_host::train::mix(
-                        seed, 6,
-                    )))
-            };
+            let feasible_task =
+                if feasible_goal.is_some() || feasible_initial_state.is_some() {
+                    task_spec(feasible_goal, feasible_initial_state)
+                } else {
+                    with_state(py, &env.state, &env.what, |st| {
+                        Ok(st.env.sample_task(&mut ChaCha8Rng::seed_from_u64(
+                            moc_host::train::mix(seed, 6),
+                        )))
+                    })?
+                };
             build_teacher(
                 config_json,
                 &TeacherInit {
