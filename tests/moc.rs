@@ -61,6 +61,7 @@ fn moc(config: MocConfig) -> MocCurriculum {
         n_envs: N_ENVS,
         gamma: 0.9,
         seed: 7,
+        run_id: String::new(),
     };
     MocCurriculum::new(config, &init).unwrap()
 }
@@ -362,6 +363,7 @@ fn bad_module_configs_are_clear_errors() {
         n_envs: 1,
         gamma: 0.9,
         seed: 0,
+        run_id: String::new(),
     };
     let err = MocCurriculum::new(
         MocConfig {
@@ -539,6 +541,7 @@ fn memory_pre_training_starts_a_run_from_a_saved_hyper_rnn_and_memory() {
             n_envs: N_ENVS,
             gamma: 0.9,
             seed: 7,
+            run_id: String::new(),
         },
     )
     .err()

@@ -201,6 +201,7 @@ fn native_module_builds_and_declares_its_shape_in_process() {
         n_envs: 1,
         gamma: 0.99,
         seed: 1,
+        run_id: String::new(),
     };
     let moc = moc_host::moc::MocCurriculum::new(
         moc_host::moc::MocConfig {

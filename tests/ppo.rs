@@ -19,6 +19,7 @@ fn fake_spec(budget: u64, seed: u64) -> RunSpec {
         eval_every: 4096,
         eval_episodes: 20,
         checkpoint_every: 0,
+        run_id: String::new(),
     }
 }
 
@@ -251,6 +252,7 @@ fn ppo_solves_pendulum_with_rl_zoo_settings() {
             eval_every: 0,
             eval_episodes: 0,
             checkpoint_every: 0,
+            run_id: String::new(),
         };
         let s = train(&spec, None, &mut NoObserver).unwrap();
         eprintln!(

@@ -1,13 +1,12 @@
 //! Integration tests of the manifest runner and reports (`moc run`, `moc report`), on the test
-//! kit's fake env and fake agent so they are fast.
+//! kit's fake env and fake agent so they are fast (the range checks use the real plugins).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use moc_host::cli::{ReportArgs, RunArgs};
-use moc_host::runner::manifest;
+use moc_host::runner::{RunOptions, SweepSummary, manifest};
 
 fn setup() {
     moc_host::link_builtin_plugins();
@@ -44,14 +43,25 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     p
 }
 
-fn run_args(manifest: &Path, out: &Path) -> RunArgs {
-    RunArgs {
-        manifest: Some(manifest.to_path_buf()),
-        out: Some(out.to_path_buf()),
-        jobs: Some(2),
+fn opts() -> RunOptions {
+    RunOptions {
+        jobs: 2,
         shard: None,
         resume: false,
     }
+}
+
+/// What `moc run` does: validate, run, report.
+fn sweep(manifest: &Path, out: &Path, opts: RunOptions) -> anyhow::Result<SweepSummary> {
+    let text = std::fs::read_to_string(manifest)?;
+    let prepared = moc_host::runner::prepare(
+        &manifest.display().to_string(),
+        &text,
+        manifest.parent().unwrap(),
+    )?;
+    let summary = moc_host::runner::run_sweep(&prepared, out, &opts)?;
+    moc_host::report::write_report(out, &[])?;
+    Ok(summary)
 }
 
 /// Every run's metrics without the wall-clock column, by run id.
@@ -72,8 +82,31 @@ fn metrics(out: &Path) -> BTreeMap<String, Vec<String>> {
     m
 }
 
+/// Every run's `visits.jsonl`, by run id.
+fn visits(out: &Path) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    for e in std::fs::read_dir(out.join("runs")).unwrap() {
+        let dir = e.unwrap().path();
+        m.insert(
+            dir.file_name().unwrap().to_string_lossy().into_owned(),
+            std::fs::read_to_string(dir.join("visits.jsonl")).unwrap(),
+        );
+    }
+    m
+}
+
 fn status(out: &Path, id: &str) -> String {
     std::fs::read_to_string(out.join("runs").join(id).join("status.json")).unwrap_or_default()
+}
+
+fn moc(args: &[&str]) -> std::process::Output {
+    let bin = moc_integration_tests::moc_bin();
+    assert!(
+        bin.exists(),
+        "{} missing: cargo build --workspace first",
+        bin.display()
+    );
+    Command::new(&bin).args(args).output().unwrap()
 }
 
 #[test]
@@ -108,8 +141,32 @@ sweep = { mode = "random", samples = 3, seed = 7, params = { "agent.noise" = { l
     assert_eq!(e.runs[2].agent["rollout_steps"], 8);
     assert_eq!(e.runs[2].agent["noise"], 0.2);
     assert_eq!(e.runs[2].id, "testkit-fake-env__gain-p0__s0");
+    assert_eq!(e.runs[2].run_spec().run_id, e.runs[2].id);
     // Random draws are seeded: the same every time.
     assert_eq!(m.expand(), again.expand());
+}
+
+/// A manifest whose methods use the real plugins on the fake env.
+fn real_plugins_manifest() -> String {
+    r#"
+name = "real"
+seeds = 1
+budget = 1000
+tasks = ["testkit/fake-env"]
+agent = { type = "ppo", n_steps = 64, batch_size = 32 }
+
+[[methods]]
+name = "ppo"
+
+[[methods]]
+name = "alp"
+teacher = { type = "alp-gmm", fit_rate = 50 }
+
+[[methods]]
+name = "moc"
+curriculum = { type = "moc", modules = [{ type = "subgoal" }, { type = "abstract-memory" }], objective = { type = "bellman" } }
+"#
+    .to_string()
 }
 
 #[test]
@@ -117,6 +174,7 @@ fn bad_inputs_name_file_field_and_choices_and_write_nothing() {
     setup();
     let tmp = tempfile::tempdir().unwrap();
     let good = manifest_text(4000, 1000);
+    let real = real_plugins_manifest();
     let cases: Vec<(&str, String, Vec<&str>)> = vec![
         (
             "unknown plugin name",
@@ -131,17 +189,27 @@ fn bad_inputs_name_file_field_and_choices_and_write_nothing() {
         (
             "wrong field type in a method",
             good.replace("rollout_steps = 8", "rollout_steps = \"eight\""),
-            vec!["methods[1]", "rollout_steps"],
+            vec!["methods[1].agent.rollout_steps", "sweep point p0"],
         ),
         (
             "unknown plugin field",
             good.replace("rollout_steps = 8", "rollout_stepz = 8"),
-            vec!["methods[1]", "agent.rollout_stepz", "rollout_steps"],
+            vec!["methods[1].agent.rollout_stepz", "rollout_steps"],
         ),
         (
             "unknown manifest field",
             good.replace("n_envs = 2", "n_env = 2"),
             vec!["n_env", "unknown field", "n_envs"],
+        ),
+        (
+            "unknown field in a method",
+            good.replace("name = \"plain\"", "name = \"plain\"\nteachr = \"random\""),
+            vec!["methods[0]", "teachr", "teacher"],
+        ),
+        (
+            "unknown sweep mode",
+            good.replace("mode = \"grid\"", "mode = \"grd\""),
+            vec!["methods[1].sweep.mode", "grd", "grid", "random"],
         ),
         (
             "zero budget",
@@ -152,6 +220,16 @@ fn bad_inputs_name_file_field_and_choices_and_write_nothing() {
             "negative budget",
             good.replace("budget = 4000", "budget = -5"),
             vec!["budget", "-5"],
+        ),
+        (
+            "zero eval episodes",
+            good.replace("episodes = 3", "episodes = 0"),
+            vec!["eval.episodes", "positive"],
+        ),
+        (
+            "duplicate seed",
+            good.replace("seeds = [0, 1]", "seeds = [0, 1, 0]"),
+            vec!["seeds[2]", "twice"],
         ),
         (
             "missing native library",
@@ -167,6 +245,14 @@ fn bad_inputs_name_file_field_and_choices_and_write_nothing() {
             vec!["tasks[0].type", "no-such-env", "testkit/fake-env"],
         ),
         (
+            "env that cannot be built",
+            good.replace(
+                "tasks = [\"testkit/fake-env\"]",
+                "tasks = [{ type = \"testkit/fake-env\", dim = 0 }]",
+            ),
+            vec!["tasks[0]", "dim"],
+        ),
+        (
             "unknown reference",
             good.replace("reference = \"plain\"", "reference = \"gain\""),
             vec!["reference", "gain/p0"],
@@ -176,11 +262,73 @@ fn bad_inputs_name_file_field_and_choices_and_write_nothing() {
             good.replace("\"agent.gain\"", "\"teacher.fit_rate\""),
             vec!["methods[1].sweep", "teacher"],
         ),
+        (
+            "agent with rollouts of 0 steps",
+            good.replace("rollout_steps = 8", "rollout_steps = 0"),
+            vec!["methods[1].agent", "0 steps"],
+        ),
+        // Values inside plugin tables: checked when the plugin is built against the task.
+        (
+            "ppo batch_size = 0",
+            real.replace("batch_size = 32", "batch_size = 0"),
+            vec!["agent", "batch_size", "task `testkit/fake-env`"],
+        ),
+        (
+            "ppo gamma = 2.0",
+            real.replace("batch_size = 32", "batch_size = 32, gamma = 2.0"),
+            vec!["agent", "gamma", "[0, 1]"],
+        ),
+        (
+            "ppo negative learning rate",
+            real.replace("batch_size = 32", "batch_size = 32, learning_rate = -1e-3"),
+            vec!["agent", "learning_rate"],
+        ),
+        (
+            "ppo negative learning rate in a method",
+            real.replace(
+                "name = \"alp\"",
+                "name = \"alp\"\nagent = { learning_rate = -1e-3 }",
+            ),
+            vec!["methods[1].agent", "learning_rate"],
+        ),
+        (
+            "alp-gmm fit_rate = 0",
+            real.replace("fit_rate = 50", "fit_rate = 0"),
+            vec!["methods[1].teacher", "fit_rate"],
+        ),
+        (
+            "typo in a MOC module type",
+            real.replace("type = \"subgoal\"", "type = \"subgaol\""),
+            vec![
+                "methods[2].curriculum",
+                "subgaol",
+                "subgoal",
+                "abstract-memory",
+            ],
+        ),
+        (
+            "typo in a MOC objective type",
+            real.replace("type = \"bellman\"", "type = \"belman\""),
+            vec!["methods[2].curriculum", "belman", "bellman", "ppo-loss"],
+        ),
+        (
+            "unknown field of a MOC module",
+            real.replace("type = \"subgoal\"", "type = \"subgoal\", hiden = 3"),
+            vec!["methods[2].curriculum", "hiden"],
+        ),
+        (
+            "MOC outer batch of 0",
+            real.replace(
+                "objective = { type = \"bellman\" }",
+                "objective = { type = \"bellman\" }, outer_batch = 0",
+            ),
+            vec!["methods[2].curriculum", "outer_batch"],
+        ),
     ];
     for (what, text, needles) in cases {
         let path = write(tmp.path(), "bad.toml", &text);
         let out = tmp.path().join("out");
-        let err = moc_host::runner::cli_run(&run_args(&path, &out)).expect_err(what);
+        let err = sweep(&path, &out, opts()).expect_err(what);
         let msg = format!("{err:#}");
         assert!(!msg.contains('\n'), "{what}: not one line: {msg}");
         assert!(msg.contains("bad.toml"), "{what}: no file in {msg}");
@@ -189,44 +337,38 @@ fn bad_inputs_name_file_field_and_choices_and_write_nothing() {
         }
         assert!(!out.exists(), "{what}: wrote {}", out.display());
     }
+    // The same manifest without the mistakes is valid.
+    let path = write(tmp.path(), "real.toml", &real);
+    let text = std::fs::read_to_string(&path).unwrap();
+    moc_host::runner::prepare("real.toml", &text, tmp.path()).unwrap();
     // Through the binary: one line and exit code 2.
-    let bin = moc_integration_tests::moc_bin();
-    if bin.exists() {
-        let path = write(
-            tmp.path(),
-            "bad.toml",
-            &good.replace("budget = 4000", "budget = 0"),
-        );
-        let out = tmp.path().join("out");
-        let o = Command::new(&bin)
-            .args([
-                "run",
-                path.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-            ])
-            .output()
-            .unwrap();
-        assert_eq!(o.status.code(), Some(2));
-        let stderr = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
-        assert!(stderr.contains("budget"), "{stderr}");
-        assert!(!out.exists());
-    }
+    let path = write(
+        tmp.path(),
+        "bad.toml",
+        &real.replace("fit_rate = 50", "fit_rate = 0"),
+    );
+    let out = tmp.path().join("out");
+    let o = moc(&[
+        "run",
+        path.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("methods[1].teacher"), "{stderr}");
+    assert!(!out.exists());
 }
 
 #[test]
-fn same_manifest_twice_gives_identical_metrics_and_report() {
+fn same_manifest_twice_gives_identical_metrics_and_report_and_resume_is_explicit() {
     setup();
     let tmp = tempfile::tempdir().unwrap();
     let path = write(tmp.path(), "m.toml", &manifest_text(4000, 1000));
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    moc_host::runner::cli_run(&run_args(&path, &a)).unwrap();
-    moc_host::runner::cli_run(&RunArgs {
-        jobs: Some(1),
-        ..run_args(&path, &b)
-    })
-    .unwrap();
+    sweep(&path, &a, opts()).unwrap();
+    sweep(&path, &b, RunOptions { jobs: 1, ..opts() }).unwrap();
     let ma = metrics(&a);
     assert_eq!(ma.len(), 6);
     assert!(ma.values().all(|rows| rows.len() == 9), "{ma:?}");
@@ -245,9 +387,86 @@ fn same_manifest_twice_gives_identical_metrics_and_report() {
     ] {
         assert!(a.join("plots").join(f).exists(), "{f}");
     }
-    // Re-running into a finished directory skips everything and changes nothing.
-    moc_host::runner::cli_run(&run_args(&path, &a)).unwrap();
+    // Visit samples come from every step (the heat maps) and from episode ends.
+    let v = &visits(&a)["testkit-fake-env__plain__s0"];
+    let steps = v
+        .lines()
+        .filter(|l| l.contains("\"kind\":\"step\""))
+        .count();
+    let episodes = v
+        .lines()
+        .filter(|l| l.contains("\"kind\":\"episode\""))
+        .count();
+    assert!(steps > 2 * episodes && episodes > 0, "{steps} {episodes}");
+    // Running again into a directory with these runs needs --resume; nothing is touched.
+    let before = std::fs::read_to_string(a.join("sweep.json")).unwrap();
+    let err = sweep(&path, &a, opts()).unwrap_err();
+    assert!(format!("{err:#}").contains("--resume"), "{err:#}");
+    assert_eq!(
+        before,
+        std::fs::read_to_string(a.join("sweep.json")).unwrap()
+    );
+    // With --resume finished runs are skipped and nothing changes.
+    let s = sweep(
+        &path,
+        &a,
+        RunOptions {
+            resume: true,
+            ..opts()
+        },
+    )
+    .unwrap();
+    assert_eq!((s.done, s.skipped, s.failed.len()), (0, 6, 0));
     assert_eq!(ma, metrics(&a));
+    // --resume into a new directory just starts.
+    let c = tmp.path().join("c");
+    let s = sweep(
+        &path,
+        &c,
+        RunOptions {
+            resume: true,
+            ..opts()
+        },
+    )
+    .unwrap();
+    assert_eq!(s.done, 6);
+    assert_eq!(ma, metrics(&c));
+    // A directory of another sweep is refused with or without --resume.
+    let other = write(
+        tmp.path(),
+        "o.toml",
+        &manifest_text(4000, 1000).replace("noise = 0.2", "noise = 0.3"),
+    );
+    for resume in [false, true] {
+        let err = sweep(&other, &a, RunOptions { resume, ..opts() }).unwrap_err();
+        assert!(format!("{err:#}").contains("different sweep"), "{err:#}");
+    }
+}
+
+#[test]
+fn checkpoints_do_not_change_a_run() {
+    setup();
+    let tmp = tempfile::tempdir().unwrap();
+    // Checkpoints at every update boundary of 500 steps, and none (period beyond the budget).
+    // The old trainer truncated every running episode at a boundary: the episode ends (and
+    // so the visit lines of episode ends) then differed.
+    let (often, never) = (tmp.path().join("often"), tmp.path().join("never"));
+    let p = write(tmp.path(), "often.toml", &manifest_text(4000, 100));
+    sweep(&p, &often, opts()).unwrap();
+    let p = write(tmp.path(), "never.toml", &manifest_text(4000, 100_000));
+    sweep(&p, &never, opts()).unwrap();
+    assert_eq!(metrics(&often), metrics(&never));
+    assert_eq!(visits(&often), visits(&never));
+    assert!(
+        often
+            .join("runs/testkit-fake-env__plain__s0/checkpoint.json")
+            .exists()
+    );
+    assert!(
+        !never
+            .join("runs/testkit-fake-env__plain__s0/checkpoint.json")
+            .exists()
+    );
 }
 
 #[test]
@@ -260,35 +479,65 @@ fn two_shards_merged_give_the_report_of_one_unsharded_run() {
         tmp.path().join("s1"),
         tmp.path().join("all"),
     );
-    for (dir, shard) in [(&s0, "0/2"), (&s1, "1/2")] {
-        moc_host::runner::cli_run(&RunArgs {
-            shard: Some(shard.into()),
-            ..run_args(&path, dir)
-        })
+    for (dir, shard) in [(&s0, (0, 2)), (&s1, (1, 2))] {
+        sweep(
+            &path,
+            dir,
+            RunOptions {
+                shard: Some(shard),
+                ..opts()
+            },
+        )
         .unwrap();
     }
     assert_eq!(metrics(&s0).len(), 3);
     assert_eq!(metrics(&s1).len(), 3);
-    moc_host::runner::cli_run(&run_args(&path, &all)).unwrap();
-    moc_host::report::cli_report(&ReportArgs {
-        dir: s0.clone(),
-        merge: vec![s1.clone()],
-    })
-    .unwrap();
+    sweep(&path, &all, opts()).unwrap();
+    moc_host::report::write_report(&s0, std::slice::from_ref(&s1)).unwrap();
     let merged = std::fs::read_to_string(s0.join("report.md")).unwrap();
     let single = std::fs::read_to_string(all.join("report.md")).unwrap();
     assert_eq!(merged, single);
     assert!(merged.contains("6 runs: 6 done"), "{merged}");
-    let err = moc_host::runner::cli_run(&RunArgs {
-        shard: Some("2/2".into()),
-        ..run_args(&path, &s0)
-    })
-    .unwrap_err();
-    assert!(err.to_string().contains("--shard"), "{err}");
+    // Both shards into one directory: each shard's runs are new there, no --resume needed.
+    let shared = tmp.path().join("shared");
+    for shard in [(0, 2), (1, 2)] {
+        sweep(
+            &path,
+            &shared,
+            RunOptions {
+                shard: Some(shard),
+                ..opts()
+            },
+        )
+        .unwrap();
+    }
+    assert_eq!(
+        std::fs::read_to_string(shared.join("report.md")).unwrap(),
+        single
+    );
+    assert!(moc_host::runner::parse_shard("2/2").is_err());
+    // A directory of another sweep (same name and run count, another agent field) is not
+    // merged.
+    let other_path = write(
+        tmp.path(),
+        "other.toml",
+        &manifest_text(2000, 500).replace("noise = 0.2", "noise = 0.25"),
+    );
+    let other = tmp.path().join("other");
+    sweep(&other_path, &other, opts()).unwrap();
+    let err = moc_host::report::write_report(&s0, std::slice::from_ref(&other)).unwrap_err();
+    assert!(format!("{err:#}").contains("identical sweep"), "{err:#}");
+    let o = moc(&[
+        "report",
+        s0.to_str().unwrap(),
+        "--merge",
+        other.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
 }
 
 #[test]
-fn a_panicking_run_is_reported_failed_and_the_others_complete() {
+fn failed_runs_are_reported_the_others_complete_and_the_exit_status_says_so() {
     setup();
     let tmp = tempfile::tempdir().unwrap();
     let text = manifest_text(2000, 500).replace(
@@ -297,7 +546,8 @@ fn a_panicking_run_is_reported_failed_and_the_others_complete() {
     );
     let path = write(tmp.path(), "m.toml", &text);
     let out = tmp.path().join("out");
-    moc_host::runner::cli_run(&run_args(&path, &out)).unwrap();
+    let s = sweep(&path, &out, opts()).unwrap();
+    assert_eq!((s.done, s.failed.len()), (6, 6));
     for seed in 0..2 {
         let failed = status(&out, &format!("testkit-fake-env-0__plain__s{seed}"));
         assert!(
@@ -313,6 +563,262 @@ fn a_panicking_run_is_reported_failed_and_the_others_complete() {
     assert!(
         report.contains("testkit-fake-env-0__gain-p1__s1 |"),
         "{report}"
+    );
+    // The binary exits with 1 (not 0) and still writes the report listing them.
+    let out2 = tmp.path().join("out2");
+    let o = moc(&[
+        "run",
+        path.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+        "--jobs",
+        "2",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("6 run(s) failed"), "{stderr}");
+    let report2 = std::fs::read_to_string(out2.join("report.md")).unwrap();
+    assert_eq!(report, report2);
+    // Without --resume, a second run into it exits 2; with it, the failed runs are retried
+    // (and fail again) and the exit status stays 1.
+    let args = [
+        "run",
+        path.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+    ];
+    assert_eq!(moc(&args).status.code(), Some(2));
+    let mut with_resume = args.to_vec();
+    with_resume.push("--resume");
+    assert_eq!(moc(&with_resume).status.code(), Some(1));
+}
+
+#[test]
+fn lost_or_broken_files_are_errors_and_short_runs_unfinished() {
+    setup();
+    let tmp = tempfile::tempdir().unwrap();
+    let path = write(tmp.path(), "m.toml", &manifest_text(2000, 500));
+    let out = tmp.path().join("out");
+    sweep(&path, &out, opts()).unwrap();
+    let run = out.join("runs/testkit-fake-env__plain__s0");
+    let before = metrics(&out);
+
+    // A checkpoint that exists but cannot be read fails the run: no restart from zero.
+    std::fs::write(run.join("checkpoint.json"), "{ not json").unwrap();
+    moc_host::runner::store::write_status(&run, moc_host::runner::store::RunState::Running, None)
+        .unwrap();
+    let s = sweep(
+        &path,
+        &out,
+        RunOptions {
+            resume: true,
+            ..opts()
+        },
+    )
+    .unwrap();
+    assert_eq!(s.failed.len(), 1, "{s:?}");
+    assert!(s.failed[0].1.contains("unreadable checkpoint"), "{s:?}");
+    assert_eq!(before, metrics(&out), "the run's metrics were kept");
+
+    // A run marked done whose last evaluation is short of the budget is unfinished.
+    moc_host::runner::store::write_status(&run, moc_host::runner::store::RunState::Done, None)
+        .unwrap();
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let cut: Vec<&str> = csv.lines().collect();
+    std::fs::write(
+        run.join("metrics.csv"),
+        cut[..cut.len() - 2].join("\n") + "\n",
+    )
+    .unwrap();
+    moc_host::report::write_report(&out, &[]).unwrap();
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("6 runs: 5 done, 0 failed, 1 unfinished"),
+        "{report}"
+    );
+    assert!(report.contains("| plain | 1/2 |"), "{report}");
+    assert!(
+        report.contains("testkit-fake-env__plain__s0 (marked done, but its last evaluation is at 1504 of 2000 env steps)"),
+        "{report}"
+    );
+
+    // A malformed metrics line is an error of `moc report` naming the file and the line.
+    let mut lines: Vec<String> = csv.lines().map(str::to_string).collect();
+    lines[1] = lines[1].replacen(',', ",not-a-number", 1);
+    std::fs::write(run.join("metrics.csv"), lines.join("\n") + "\n").unwrap();
+    let err = format!(
+        "{:#}",
+        moc_host::report::write_report(&out, &[]).unwrap_err()
+    );
+    assert!(
+        err.contains("metrics.csv") && err.contains("line 2"),
+        "{err}"
+    );
+    std::fs::write(run.join("metrics.csv"), &csv).unwrap();
+    // So is a malformed visits line.
+    let v = run.join("visits.jsonl");
+    let text = std::fs::read_to_string(&v).unwrap();
+    std::fs::write(&v, format!("{text}{{\"t\":\n")).unwrap();
+    let err = format!(
+        "{:#}",
+        moc_host::report::write_report(&out, &[]).unwrap_err()
+    );
+    assert!(
+        err.contains("visits.jsonl") && err.contains("line"),
+        "{err}"
+    );
+}
+
+/// A reader of TensorBoard event files written independently of the writer: TFRecord framing
+/// with masked CRC-32C checks (as TensorBoard's loader checks them) and the protobuf schema of
+/// `tensorflow/core/util/event.proto` (only the fields a scalar needs).
+mod tensorboard {
+    use prost::Message;
+
+    #[derive(Clone, PartialEq, Message)]
+    pub struct Event {
+        #[prost(double, tag = "1")]
+        pub wall_time: f64,
+        #[prost(int64, tag = "2")]
+        pub step: i64,
+        #[prost(string, optional, tag = "3")]
+        pub file_version: Option<String>,
+        #[prost(message, optional, tag = "5")]
+        pub summary: Option<Summary>,
+    }
+
+    #[derive(Clone, PartialEq, Message)]
+    pub struct Summary {
+        #[prost(message, repeated, tag = "1")]
+        pub value: Vec<Value>,
+    }
+
+    #[derive(Clone, PartialEq, Message)]
+    pub struct Value {
+        #[prost(string, tag = "1")]
+        pub tag: String,
+        #[prost(float, optional, tag = "2")]
+        pub simple_value: Option<f32>,
+    }
+
+    /// One scalar of an event file.
+    #[derive(Debug)]
+    pub struct Scalar {
+        pub step: i64,
+        pub tag: String,
+        pub value: f32,
+    }
+
+    fn masked_crc32c(data: &[u8]) -> u32 {
+        let mut crc = !0u32;
+        for &b in data {
+            crc ^= b as u32;
+            for _ in 0..8 {
+                crc = if crc & 1 == 1 {
+                    (crc >> 1) ^ 0x82F6_3B78
+                } else {
+                    crc >> 1
+                };
+            }
+        }
+        let crc = !crc;
+        crc.rotate_right(15).wrapping_add(0xa282_ead8)
+    }
+
+    /// Every scalar of the file, checking the framing, both CRCs of every record, and that
+    /// the first event is the file version.
+    pub fn read_scalars(path: &std::path::Path) -> Result<Vec<Scalar>, String> {
+        let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+        let (mut at, mut out, mut first) = (0usize, vec![], true);
+        let u32_at = |i: usize| u32::from_le_bytes(bytes[i..i + 4].try_into().unwrap());
+        while at < bytes.len() {
+            if bytes.len() - at < 12 {
+                return Err(format!("truncated record header at byte {at}"));
+            }
+            let len = u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap()) as usize;
+            if u32_at(at + 8) != masked_crc32c(&bytes[at..at + 8]) {
+                return Err(format!("bad length CRC at byte {at}"));
+            }
+            let data = at + 12;
+            if bytes.len() < data + len + 4 {
+                return Err(format!("truncated record at byte {at}"));
+            }
+            if u32_at(data + len) != masked_crc32c(&bytes[data..data + len]) {
+                return Err(format!("bad data CRC at byte {at}"));
+            }
+            let event = Event::decode(&bytes[data..data + len]).map_err(|e| e.to_string())?;
+            if first && event.file_version.as_deref() != Some("brain.Event:2") {
+                return Err("the first event is not the file version".into());
+            }
+            first = false;
+            for v in event.summary.map(|s| s.value).unwrap_or_default() {
+                out.push(Scalar {
+                    step: event.step,
+                    tag: v.tag,
+                    value: v.simple_value.ok_or("a value without simple_value")?,
+                });
+            }
+            at = data + len + 4;
+        }
+        Ok(out)
+    }
+}
+
+#[test]
+fn tensorboard_events_hold_training_curriculum_and_evaluation_scalars() {
+    setup();
+    let tmp = tempfile::tempdir().unwrap();
+    let text = r#"
+name = "tb"
+seeds = [0]
+budget = 2000
+n_envs = 2
+eval = { every = 500, episodes = 2 }
+tasks = ["testkit/fake-env"]
+agent = { type = "testkit/fake-agent" }
+
+[[methods]]
+name = "moc"
+curriculum = { type = "moc", outer_batch = 16 }
+"#;
+    let path = write(tmp.path(), "m.toml", text);
+    let out = tmp.path().join("out");
+    sweep(&path, &out, opts()).unwrap();
+    let run = out.join("runs/testkit-fake-env__moc__s0");
+    let events = tensorboard::read_scalars(&run.join(moc_host::runlog::EVENTS_FILE)).unwrap();
+    let of = |tag: &str| -> Vec<(i64, f32)> {
+        events
+            .iter()
+            .filter(|e| e.tag == tag)
+            .map(|e| (e.step, e.value))
+            .collect()
+    };
+    // One evaluation scalar per metrics.csv row, at the same env steps and values.
+    let rows = moc_host::runlog::read_metrics(&run.join("metrics.csv")).unwrap();
+    let eval = of("eval/fractional_success");
+    assert_eq!(eval.len(), rows.len());
+    assert_eq!(rows.len(), 4);
+    for ((step, v), row) in eval.iter().zip(&rows) {
+        assert_eq!(*step as u64, row.env_steps);
+        assert_eq!(*v, row.fractional_success as f32);
+    }
+    // The agent's stats and the trainer's rollout stats, once per update (2 copies x 16
+    // steps), and the curriculum's (MOC's outer loss) under their own names.
+    let updates = of("train/updates");
+    assert_eq!(updates.len(), 2000usize.div_ceil(32), "{updates:?}");
+    assert_eq!(updates[0], (32, 1.0));
+    assert_eq!(updates[3], (128, 4.0));
+    assert_eq!(of("rollout/env_steps_per_second").len(), updates.len());
+    assert!(!of("rollout/episode_reward").is_empty());
+    let outer = of("curriculum/moc/outer_loss");
+    assert!(
+        !outer.is_empty() && outer.iter().all(|(_, v)| v.is_finite()),
+        "{outer:?}"
     );
 }
 
@@ -365,19 +871,28 @@ fn a_sweep_killed_half_way_resumes_to_the_metrics_of_an_uninterrupted_one() {
         statuses.iter().any(|s| !s.contains("done")),
         "every run finished before the kill: {statuses:?}"
     );
-    // Re-run into the same directory (and once more with --resume, a no-op then).
-    let st = Command::new(&bin).args(args(&killed)).status().unwrap();
-    assert!(st.success());
-    let st = Command::new(&bin)
-        .args(args(&killed))
-        .arg("--resume")
-        .status()
-        .unwrap();
-    assert!(st.success());
+    // Without --resume the started runs are refused (exit 2); with it they continue (and a
+    // second --resume is a no-op).
+    let st = Command::new(&bin).args(args(&killed)).output().unwrap();
+    assert_eq!(st.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&st.stderr).contains("--resume"));
+    for _ in 0..2 {
+        let st = Command::new(&bin)
+            .args(args(&killed))
+            .arg("--resume")
+            .status()
+            .unwrap();
+        assert!(st.success());
+    }
     let st = Command::new(&bin).args(args(&whole)).status().unwrap();
     assert!(st.success());
     let (mk, mw) = (metrics(&killed), metrics(&whole));
     assert_eq!(mk.len(), 6);
     assert!(mw.values().all(|rows| rows.len() == 9), "{mw:?}");
     assert_eq!(mk, mw);
+    assert_eq!(visits(&killed), visits(&whole));
+    assert_eq!(
+        std::fs::read_to_string(killed.join("report.md")).unwrap(),
+        std::fs::read_to_string(whole.join("report.md")).unwrap()
+    );
 }

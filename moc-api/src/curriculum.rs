@@ -178,6 +178,38 @@ pub struct CurriculumInit {
     pub gamma: f32,
     /// Seed of every random draw of the curriculum.
     pub seed: u64,
+    /// The run's id, unique in its sweep (the runner's `TASK__METHOD__sSEED`; empty outside a
+    /// run, e.g. in unit tests). Files a curriculum writes carry it ([`CurriculumInit::run_path`]),
+    /// so the runs of a sweep never write one file.
+    #[serde(default)]
+    pub run_id: String,
+}
+
+impl CurriculumInit {
+    /// The run's own version of a file path a config names: `{run}` in `path` is replaced by
+    /// the run id; a path without `{run}` gets `.RUN_ID` before its extension
+    /// (`hyper.json` -> `hyper.point-maze__moc__s0.json`). With an empty run id, `path` as is.
+    pub fn run_path(&self, path: &str) -> String {
+        if self.run_id.is_empty() {
+            return path.to_string();
+        }
+        if path.contains("{run}") {
+            return path.replace("{run}", &self.run_id);
+        }
+        let p = std::path::Path::new(path);
+        match (p.file_stem(), p.extension()) {
+            (Some(stem), Some(ext)) => p
+                .with_file_name(format!(
+                    "{}.{}.{}",
+                    stem.to_string_lossy(),
+                    self.run_id,
+                    ext.to_string_lossy()
+                ))
+                .to_string_lossy()
+                .into_owned(),
+            _ => format!("{path}.{}", self.run_id),
+        }
+    }
 }
 
 /// A whole curriculum driving a training run: MOC, a teacher, or none.
@@ -288,4 +320,40 @@ pub trait OuterObjective: Send {
 pub trait ObjectiveConfig: Send + Sync + std::fmt::Debug {
     /// Builds the objective.
     fn build(&self) -> Result<Box<dyn OuterObjective>>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::space::BoxSpace;
+
+    #[test]
+    fn run_path_puts_the_run_id_in_the_file_name() {
+        let mut init = CurriculumInit {
+            env: EnvSpec {
+                name: "e".into(),
+                observation: BoxSpace::uniform(1, -1.0, 1.0),
+                action: BoxSpace::uniform(1, -1.0, 1.0),
+                goal: None,
+                initial_state: None,
+                episode_length: 1,
+                layout: None,
+            },
+            n_envs: 1,
+            gamma: 0.9,
+            seed: 0,
+            run_id: String::new(),
+        };
+        assert_eq!(init.run_path("out/hyper.json"), "out/hyper.json");
+        init.run_id = "maze__moc__s1".into();
+        assert_eq!(
+            init.run_path("out/hyper.json"),
+            "out/hyper.maze__moc__s1.json"
+        );
+        assert_eq!(
+            init.run_path("out/{run}/h.json"),
+            "out/maze__moc__s1/h.json"
+        );
+        assert_eq!(init.run_path("hyper"), "hyper.maze__moc__s1");
+    }
 }

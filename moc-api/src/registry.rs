@@ -207,30 +207,75 @@ pub fn typed_config<T: ?Sized>(kind: PluginKind, spec: &serde_json::Value) -> Re
 where
     Box<T>: serde::de::DeserializeOwned,
 {
-    let name = type_name(spec)?;
+    typed_config_at(kind, spec).map_err(ConfigError::into_error)
+}
+
+/// Why a plugin config table does not deserialise: the field path inside the table where it
+/// fails (`type`, `fit_rate`, `em.tol`; empty for the table as a whole) and the error.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConfigError {
+    /// Field path inside the table (empty: the table itself).
+    pub field: String,
+    /// What is wrong (an [`MocError::Unknown`] for an unregistered `type`).
+    pub error: MocError,
+}
+
+impl ConfigError {
+    /// The error as one [`MocError`] naming the field, as [`typed_config`] returns it.
+    pub fn into_error(self) -> MocError {
+        match self.error {
+            unknown @ MocError::Unknown { .. } => unknown,
+            other if self.field.is_empty() || self.field == "type" => other,
+            other => {
+                let (head, inner) = match other.to_string().split_once(": ") {
+                    Some((head, inner)) => (head.to_string(), inner.to_string()),
+                    None => (String::new(), other.to_string()),
+                };
+                MocError::invalid(format!("{head}: field `{}`: {inner}", self.field))
+            }
+        }
+    }
+}
+
+/// [`typed_config`] with the failing field kept apart from the message, for callers that report
+/// field paths of their own (the manifest validator).
+pub fn typed_config_at<T: ?Sized>(
+    kind: PluginKind,
+    spec: &serde_json::Value,
+) -> std::result::Result<Box<T>, ConfigError>
+where
+    Box<T>: serde::de::DeserializeOwned,
+{
+    let at = |field: &str, error: MocError| ConfigError {
+        field: field.to_string(),
+        error,
+    };
+    let name = type_name(spec).map_err(|e| at("type", e))?;
     let available = names(kind);
     if !available.iter().any(|n| n == name) {
-        return Err(MocError::Unknown {
-            kind: kind.to_string(),
-            name: name.to_string(),
-            available,
-        });
+        return Err(at(
+            "type",
+            MocError::Unknown {
+                kind: kind.to_string(),
+                name: name.to_string(),
+                available,
+            },
+        ));
     }
     serde_path_to_error::deserialize::<_, Box<T>>(spec.clone()).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner().to_string();
-        let path = if path == "." || path.is_empty() {
+        let field = if path == "." || path.is_empty() {
             // typetag buffers the table, which hides the path: find the field that fails on
             // its own.
             failing_field::<T>(name, spec).unwrap_or_default()
         } else {
             path
         };
-        if path.is_empty() {
-            MocError::invalid(format!("{kind} `{name}`: {inner}"))
-        } else {
-            MocError::invalid(format!("{kind} `{name}`: field `{path}`: {inner}"))
-        }
+        at(
+            &field,
+            MocError::invalid(format!("{kind} `{name}`: {inner}")),
+        )
     })
 }
 

@@ -29,11 +29,11 @@ pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
     })
 }
 
-/// Runs a benchmark.
-pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
-    match args.which.as_str() {
-        "ppo" => bench_ppo(&args.env, args.steps),
-        "moc-overhead" => bench_moc_overhead(&args.env, args.steps),
+/// Runs benchmark `which` (`ppo`, `moc-overhead`) on `env` for `steps` env steps.
+pub fn cli_bench(which: &str, env: &str, steps: u64) -> anyhow::Result<()> {
+    match which {
+        "ppo" => bench_ppo(env, steps),
+        "moc-overhead" => bench_moc_overhead(env, steps),
         other => anyhow::bail!("unknown benchmark `{other}` (available: ppo, moc-overhead)"),
     }
 }
@@ -138,5 +138,6 @@ fn bench_spec(
         eval_every: 0,
         eval_episodes: 0,
         checkpoint_every: 0,
+        run_id: String::new(),
     }
 }

@@ -1,8 +1,10 @@
-//! The `moc` command line: a thin layer over the host's library functions.
+//! The `moc` command line: a thin layer over the host's library functions, which take their
+//! own types (this module converts the arguments; nothing else imports it).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
 /// moc: multi-objective automatic curriculum learning for robot RL.
@@ -105,7 +107,9 @@ pub struct RunArgs {
     /// Run only shard i of n (`i/n`, 0-based).
     #[arg(long)]
     pub shard: Option<String>,
-    /// Continue unfinished runs from their checkpoints and skip finished ones.
+    /// Continue this shard's runs that already have a directory in the output: finished ones
+    /// are skipped, unfinished and failed ones continue from their last checkpoint. Without it,
+    /// such a directory is an error.
     #[arg(long)]
     pub resume: bool,
 }
@@ -133,12 +137,16 @@ pub struct BenchArgs {
     pub steps: u64,
 }
 
+/// Exit status when some runs of a sweep failed (the report lists them); invalid input and I/O
+/// failures exit with 2.
+pub const EXIT_RUNS_FAILED: u8 = 1;
+
 /// Parses the arguments, runs the command, maps every error to one line and exit code 2.
 pub fn main() -> ExitCode {
     crate::link_builtin_plugins();
     let cli = Cli::parse();
     match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("moc: error: {}", one_line(&e));
             ExitCode::from(2)
@@ -158,22 +166,127 @@ fn one_line(e: &anyhow::Error) -> String {
     s.replace('\n', " ")
 }
 
-/// Runs a parsed command line.
-pub fn run(cli: Cli) -> anyhow::Result<()> {
+/// Runs a parsed command line; the exit code of a command that went through (`moc run`:
+/// [`EXIT_RUNS_FAILED`] when a run failed).
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     for path in &cli.plugins {
         moc_api::native::host::load_plugin(path)?;
     }
     match cli.command {
-        Command::Plugins { json } => print_plugins(json),
+        Command::Plugins { json } => print_plugins(json)?,
         Command::Env { command } => match command {
-            EnvCommand::Describe { name } => crate::envcmd::describe(&name),
-            EnvCommand::Bench { name, steps, seed } => crate::envcmd::bench(&name, steps, seed),
+            EnvCommand::Describe { name } => crate::envcmd::describe(&name)?,
+            EnvCommand::Bench { name, steps, seed } => crate::envcmd::bench(&name, steps, seed)?,
         },
-        Command::Train(args) => crate::train::cli_train(&args),
-        Command::Run(args) => crate::runner::cli_run(&args),
-        Command::Report(args) => crate::report::cli_report(&args),
-        Command::Bench(args) => crate::bench::cli_bench(&args),
+        Command::Train(args) => train(args)?,
+        Command::Run(args) => return run_manifest(&args),
+        Command::Report(args) => {
+            crate::report::write_report(&args.dir, &args.merge)?;
+            eprintln!("moc: report: {}", args.dir.join("report.md").display());
+        }
+        Command::Bench(args) => crate::bench::cli_bench(&args.which, &args.env, args.steps)?,
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `moc train`: the run, then a last line of JSON with `env_steps`, `wall_seconds`,
+/// `env_steps_per_second`, `mean_reward_last20`, `success_rate_last20` (over the last 20
+/// training episodes).
+fn train(args: TrainArgs) -> anyhow::Result<()> {
+    let summary = crate::train::command::run_train(&crate::train::command::TrainOptions {
+        env: args.env,
+        agent: args.agent,
+        curriculum: args.curriculum,
+        teacher: args.teacher,
+        steps: args.steps,
+        seed: args.seed,
+        set: args.set,
+        out: args.out,
+    })?;
+    let num = |x: f64| {
+        if x.is_finite() {
+            serde_json::json!(x)
+        } else {
+            serde_json::Value::Null
+        }
+    };
+    println!(
+        "{}",
+        serde_json::json!({
+            "env_steps": summary.env_steps,
+            "wall_seconds": num(summary.wall_seconds),
+            "env_steps_per_second": num(summary.env_steps_per_second),
+            "mean_reward_last20": num(summary.mean_reward_last20),
+            "success_rate_last20": num(summary.success_rate_last20),
+        })
+    );
+    Ok(())
+}
+
+/// `moc run`: validate, run, then write the report of the output directory.
+fn run_manifest(args: &RunArgs) -> anyhow::Result<ExitCode> {
+    use crate::runner::{QUICKSTART, QUICKSTART_FILE, RunOptions};
+    let (file, text, base) = match &args.manifest {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("{}: cannot read", p.display()))?;
+            (
+                p.display().to_string(),
+                text,
+                p.parent().map(Path::to_path_buf).unwrap_or_default(),
+            )
+        }
+        None => (
+            QUICKSTART_FILE.to_string(),
+            QUICKSTART.to_string(),
+            PathBuf::from("."),
+        ),
+    };
+    let shard = args
+        .shard
+        .as_deref()
+        .map(crate::runner::parse_shard)
+        .transpose()?;
+    if args.jobs == Some(0) {
+        anyhow::bail!("--jobs 0: need at least one parallel run");
+    }
+    let prepared = crate::runner::prepare(&file, &text, &base)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("moc-runs").join(crate::runner::manifest::sanitize(&prepared.manifest.name))
+    });
+    let jobs = args.jobs.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    let summary = crate::runner::run_sweep(
+        &prepared,
+        &out,
+        &RunOptions {
+            jobs,
+            shard,
+            resume: args.resume,
+        },
+    )?;
+    crate::report::write_report(&out, &[])?;
+    eprintln!(
+        "moc: {} run(s) done, {} skipped (finished before), {} failed; report: {}",
+        summary.done,
+        summary.skipped,
+        summary.failed.len(),
+        out.join("report.md").display()
+    );
+    if summary.failed.is_empty() {
+        return Ok(ExitCode::SUCCESS);
+    }
+    eprintln!(
+        "moc: error: {} run(s) failed (listed in report.md; `--resume` retries them):",
+        summary.failed.len()
+    );
+    for (id, why) in &summary.failed {
+        eprintln!("moc:   {id}: {why}");
+    }
+    Ok(ExitCode::from(EXIT_RUNS_FAILED))
 }
 
 fn print_plugins(json: bool) -> anyhow::Result<()> {

@@ -8,6 +8,7 @@ pub mod envcmd;
 pub mod fsutil;
 pub mod moc;
 pub mod report;
+pub mod runlog;
 pub mod runner;
 pub mod train;
 

@@ -81,7 +81,9 @@ pub struct MocConfig {
     pub fixed_initial_state: Option<Vec<f32>>,
     /// Start from the Hyper-RNN and memory saved by another run (`save_to` of that run).
     pub pretrained: Option<String>,
-    /// Save the Hyper-RNN and memory here after every outer step (atomic write).
+    /// Save the Hyper-RNN and memory here after every outer step (atomic write); the file
+    /// name carries the run id (`CurriculumInit::run_path`: `hyper.json` ->
+    /// `hyper.RUN_ID.json`, or `{run}` replaced).
     pub save_to: Option<String>,
 }
 
@@ -115,6 +117,45 @@ impl Default for MocConfig {
             pretrained: None,
             save_to: None,
         }
+    }
+}
+
+impl MocConfig {
+    /// Range checks of the numeric fields (at build time, so a manifest fails before it runs).
+    fn validate(&self) -> Result<()> {
+        let bad = |field: &str, want: &str, got: String| {
+            Err(MocError::invalid(format!(
+                "moc.{field}: must be {want}, got {got}"
+            )))
+        };
+        for (field, v) in [
+            ("hyper_hidden", self.hyper_hidden),
+            ("hidden", self.hidden),
+            ("embedding", self.embedding),
+            ("outer_batch", self.outer_batch),
+        ] {
+            if v == 0 {
+                return bad(field, "at least 1", v.to_string());
+            }
+        }
+        if !(self.outer_lr.is_finite() && self.outer_lr > 0.0) {
+            return bad("outer_lr", "a positive number", self.outer_lr.to_string());
+        }
+        if !(self.head_scale.is_finite() && self.head_scale > 0.0) {
+            return bad(
+                "head_scale",
+                "a positive number",
+                self.head_scale.to_string(),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.gae_lambda) {
+            return bad("gae_lambda", "in [0, 1]", self.gae_lambda.to_string());
+        }
+        if !(self.exploration_noise.is_finite() && self.exploration_noise >= 0.0) {
+            let got = self.exploration_noise.to_string();
+            return bad("exploration_noise", "a non-negative number", got);
+        }
+        Ok(())
     }
 }
 
@@ -282,6 +323,12 @@ impl MocCurriculum {
     /// Builds the curriculum: resolves modules and objective, assigns one-hot slots, and
     /// generates the first curricula.
     pub fn new(config: MocConfig, init: &CurriculumInit) -> Result<Self> {
+        config.validate()?;
+        // Every run of a sweep saves to its own file.
+        let config = MocConfig {
+            save_to: config.save_to.map(|p| init.run_path(&p)),
+            ..config
+        };
         let env = init.env.clone();
         let n_envs = init.n_envs.max(1);
         if config.modules.is_empty() {

@@ -2,7 +2,8 @@
 //! `DIR/report.md` with summary tables, Welch tests against the reference method, the failed
 //! runs and plots (learning curves, state-visitation heat maps, generated subgoals). The
 //! output depends only on the runs' metrics and snapshots (never on wall times or paths), so
-//! the same runs give the same report however they were sharded.
+//! the same runs give the same report however they were sharded. (The per-run TensorBoard
+//! events are for watching runs live: `tensorboard --logdir DIR/runs`.)
 
 pub mod plots;
 pub mod stats;
@@ -14,36 +15,20 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use moc_api::EnvSpec;
 
+use crate::runlog::{METRICS_FILE, VISITS_FILE, VisitKind, VisitLine};
 use crate::runner::manifest::{Expanded, RunPlan};
-use crate::runner::{Status, VisitLine};
+use crate::runner::store::{RunState, read_status};
 
-/// `moc report`.
-pub fn cli_report(args: &crate::cli::ReportArgs) -> anyhow::Result<()> {
-    write_report(&args.dir, &args.merge)?;
-    eprintln!("moc: report: {}", args.dir.join("report.md").display());
-    Ok(())
-}
-
-/// One evaluation row of `metrics.csv`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Row {
-    /// Env steps.
-    pub env_steps: u64,
-    /// Mean episode return.
-    pub mean_episode_reward: f64,
-    /// Mean final fractional success.
-    pub fractional_success: f64,
-    /// Fraction of solved episodes.
-    pub success_rate: f64,
-}
+/// One evaluation row of `metrics.csv` (the one schema, see [`crate::runlog`]).
+pub type Row = crate::train::EvalRow;
 
 /// A run as read back from its directory.
 #[derive(Clone, Debug)]
 pub struct RunData {
     /// The plan.
     pub plan: RunPlan,
-    /// `done`, `failed`, `running` or `missing`.
-    pub state: String,
+    /// Its status; `None` when no directory holds the run.
+    pub state: Option<RunState>,
     /// Diagnostic of a failed run.
     pub diagnostic: Option<String>,
     /// Evaluations.
@@ -90,9 +75,35 @@ pub fn auc(rows: &[Row]) -> f64 {
 }
 
 impl RunData {
-    /// The summary numbers, if the run is done and has evaluations.
+    /// Whether the run finished: marked done, and its last evaluation reached the budget.
+    pub fn finished(&self) -> bool {
+        self.state == Some(RunState::Done)
+            && self
+                .rows
+                .last()
+                .is_some_and(|r| r.env_steps >= self.plan.budget)
+    }
+
+    /// Why the run is not finished (for the report's list), `None` if it is, or failed.
+    pub fn unfinished_because(&self) -> Option<String> {
+        match self.state {
+            None => Some("no directory holds it".into()),
+            Some(RunState::Failed) => None,
+            Some(RunState::Running) => Some("running or stopped".into()),
+            Some(RunState::Done) => match self.rows.last() {
+                None => Some("marked done without an evaluation".into()),
+                Some(r) if r.env_steps < self.plan.budget => Some(format!(
+                    "marked done, but its last evaluation is at {} of {} env steps",
+                    r.env_steps, self.plan.budget
+                )),
+                Some(_) => None,
+            },
+        }
+    }
+
+    /// The summary numbers, if the run finished.
     pub fn finals(&self) -> Option<Finals> {
-        if self.state != "done" {
+        if !self.finished() {
             return None;
         }
         let last = self.rows.last()?;
@@ -105,52 +116,28 @@ impl RunData {
     }
 }
 
-fn parse_metrics(text: &str) -> Vec<Row> {
-    text.lines()
-        .skip(1)
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            if f.len() < 4 {
-                return None;
-            }
-            Some(Row {
-                env_steps: f[0].parse().ok()?,
-                mean_episode_reward: f[1].parse().ok()?,
-                fractional_success: f[2].parse().ok()?,
-                success_rate: f[3].parse().ok()?,
-            })
-        })
-        .collect()
-}
-
 fn read_run(dir: &Path) -> anyhow::Result<RunData> {
     let plan: RunPlan = serde_json::from_str(
         &std::fs::read_to_string(dir.join("run.json"))
             .with_context(|| format!("{}: cannot read run.json", dir.display()))?,
     )
     .with_context(|| format!("{}: bad run.json", dir.display()))?;
-    let status: Option<Status> = std::fs::read_to_string(dir.join("status.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
-    let rows = std::fs::read_to_string(dir.join("metrics.csv"))
-        .map(|t| parse_metrics(&t))
-        .unwrap_or_default();
-    let visits = std::fs::read_to_string(dir.join("visits.jsonl"))
-        .map(|t| {
-            t.lines()
-                .filter_map(|l| serde_json::from_str(l).ok())
-                .collect()
-        })
-        .unwrap_or_default();
-    let env = std::fs::read_to_string(dir.join("env.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
+    let status = read_status(dir)?;
+    let rows = crate::runlog::read_metrics(&dir.join(METRICS_FILE))?;
+    let visits = crate::runlog::read_visits(&dir.join(VISITS_FILE))?;
+    let env_path = dir.join("env.json");
+    let env = match std::fs::read_to_string(&env_path) {
+        Ok(t) => Some(
+            serde_json::from_str(&t)
+                .with_context(|| format!("{}: unreadable env spec", env_path.display()))?,
+        ),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(e).with_context(|| format!("{}: cannot read", env_path.display())),
+    };
+    // A run directory without a status is one that is being created: it counts as running.
     Ok(RunData {
         plan,
-        state: status
-            .as_ref()
-            .map(|s| s.state.clone())
-            .unwrap_or_else(|| "missing".into()),
+        state: Some(status.as_ref().map_or(RunState::Running, |s| s.state)),
         diagnostic: status.and_then(|s| s.diagnostic),
         rows,
         visits,
@@ -160,13 +147,15 @@ fn read_run(dir: &Path) -> anyhow::Result<RunData> {
 
 /// Everything a report is made from.
 pub struct Merged {
-    /// The sweep (from the first directory that has one).
+    /// The sweep (the same in every directory).
     pub sweep: Expanded,
-    /// Runs by id (every run of the sweep; the ones no directory holds are `missing`).
+    /// Runs by id (every run of the sweep; the ones no directory holds have no state).
     pub runs: BTreeMap<String, RunData>,
 }
 
-/// Reads and merges the runs of `dirs` (the same sweep, e.g. its shards).
+/// Reads and merges the runs of `dirs`, which must hold the identical sweep (the same
+/// `sweep.json`: e.g. shards of one manifest). A malformed metrics, visits or status file is
+/// an error naming it.
 pub fn merge_dirs(dirs: &[PathBuf]) -> anyhow::Result<Merged> {
     let mut sweep: Option<Expanded> = None;
     let mut runs: BTreeMap<String, RunData> = BTreeMap::new();
@@ -178,22 +167,27 @@ pub fn merge_dirs(dirs: &[PathBuf]) -> anyhow::Result<Merged> {
             .with_context(|| format!("{}: bad sweep.json", path.display()))?;
         match &sweep {
             None => sweep = Some(this),
-            Some(s) if s.name != this.name || s.runs.len() != this.runs.len() => {
+            Some(s) if *s != this => {
                 anyhow::bail!(
-                    "{}: holds sweep `{}` ({} runs), not `{}` ({} runs) like {}",
+                    "{}: holds another sweep than {} (`{}`, {} runs vs `{}`, {} runs; --merge takes \
+                     directories of the identical sweep.json, e.g. shards of one manifest)",
                     dir.display(),
+                    dirs[0].display(),
                     this.name,
                     this.runs.len(),
                     s.name,
                     s.runs.len(),
-                    dirs[0].display()
                 );
             }
             Some(_) => {}
         }
         let runs_dir = dir.join("runs");
-        let Ok(entries) = std::fs::read_dir(&runs_dir) else {
-            continue;
+        let entries = match std::fs::read_dir(&runs_dir) {
+            Ok(entries) => entries,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(e) => {
+                return Err(e).with_context(|| format!("{}: cannot list", runs_dir.display()));
+            }
         };
         let mut names: Vec<PathBuf> = entries
             .filter_map(|e| e.ok().map(|e| e.path()))
@@ -205,15 +199,15 @@ pub fn merge_dirs(dirs: &[PathBuf]) -> anyhow::Result<Merged> {
                 continue;
             }
             let data = read_run(&run_dir)?;
-            let rank = |s: &str| match s {
-                "done" => 3,
-                "failed" => 2,
-                "running" => 1,
-                _ => 0,
+            let rank = |s: Option<RunState>| match s {
+                Some(RunState::Done) => 3,
+                Some(RunState::Failed) => 2,
+                Some(RunState::Running) => 1,
+                None => 0,
             };
             let keep_old = runs
                 .get(&data.plan.id)
-                .is_some_and(|old| rank(&old.state) >= rank(&data.state));
+                .is_some_and(|old| rank(old.state) >= rank(data.state));
             if !keep_old {
                 runs.insert(data.plan.id.clone(), data);
             }
@@ -223,7 +217,7 @@ pub fn merge_dirs(dirs: &[PathBuf]) -> anyhow::Result<Merged> {
     for plan in &sweep.runs {
         runs.entry(plan.id.clone()).or_insert_with(|| RunData {
             plan: plan.clone(),
-            state: "missing".into(),
+            state: None,
             diagnostic: None,
             rows: vec![],
             visits: vec![],
@@ -253,7 +247,6 @@ fn fmt_num(x: f64) -> String {
     }
 }
 
-/// The metrics of the summary table: name and accessor.
 /// A summary metric: its name and how to read it from a run's [`Finals`].
 type Metric = (&'static str, fn(&Finals) -> f64);
 
@@ -279,16 +272,21 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
     let plot_dir = dir.join("plots");
     std::fs::create_dir_all(&plot_dir)
         .with_context(|| format!("{}: cannot create", plot_dir.display()))?;
-    let count = |s: &str| merged.runs.values().filter(|r| r.state == s).count();
+    let done = merged.runs.values().filter(|r| r.finished()).count();
+    let failed_count = merged
+        .runs
+        .values()
+        .filter(|r| r.state == Some(RunState::Failed))
+        .count();
     let mut md = String::new();
     let _ = writeln!(md, "# Report: {}\n", sweep.name);
     let _ = writeln!(
         md,
         "{} runs: {} done, {} failed, {} unfinished. Budget: {} env steps per run.\n",
         merged.runs.len(),
-        count("done"),
-        count("failed"),
-        merged.runs.len() - count("done") - count("failed"),
+        done,
+        failed_count,
+        merged.runs.len() - done - failed_count,
         sweep.budget
     );
     let _ = writeln!(
@@ -367,7 +365,7 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
                     let a: Vec<f64> = f.iter().map(get).collect();
                     let b: Vec<f64> = ref_runs.iter().map(get).collect();
                     match stats::welch(&a, &b) {
-                        Some(w) => {
+                        Ok(w) => {
                             let _ = writeln!(
                                 md,
                                 "| {m} | {name} | {} | {} | {} | {} |",
@@ -377,11 +375,8 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
                                 fmt_num(w.p)
                             );
                         }
-                        None => {
-                            let _ = writeln!(
-                                md,
-                                "| {m} | {name} | n/a (need 2+ finished seeds each) | | | |"
-                            );
+                        Err(why) => {
+                            let _ = writeln!(md, "| {m} | {name} | n/a ({why}) | | | |");
                         }
                     }
                 }
@@ -400,7 +395,7 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
                 (
                     m.to_string(),
                     runs.iter()
-                        .filter(|r| r.state == "done")
+                        .filter(|r| r.finished())
                         .map(|r| r.rows.clone())
                         .collect(),
                 )
@@ -420,13 +415,19 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
             let mut heat = String::new();
             let mut goals = String::new();
             for (m, runs) in &by_method {
-                let visits: Vec<&VisitLine> = runs.iter().flat_map(|r| r.visits.iter()).collect();
-                if visits.is_empty() {
+                let of_kind = |kind: VisitKind| -> Vec<&VisitLine> {
+                    runs.iter()
+                        .flat_map(|r| r.visits.iter())
+                        .filter(|v| v.kind == kind)
+                        .collect()
+                };
+                let (steps, episodes) = (of_kind(VisitKind::Step), of_kind(VisitKind::Episode));
+                if steps.is_empty() && episodes.is_empty() {
                     continue;
                 }
                 let mstem = crate::runner::manifest::sanitize(m);
                 let name = format!("{stem}-{mstem}-visits");
-                match plots::heatmap(&plot_dir, &name, &format!("{task}: {m}"), layout, &visits) {
+                match plots::heatmap(&plot_dir, &name, &format!("{task}: {m}"), layout, &steps) {
                     Ok(()) => {
                         let _ = writeln!(
                             heat,
@@ -435,7 +436,7 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
                     }
                     Err(e) => plot_errors.push(format!("{name}: {e}")),
                 }
-                if visits
+                if episodes
                     .iter()
                     .any(|v| v.goal.as_ref().is_some_and(|g| g.len() >= 2))
                 {
@@ -445,7 +446,7 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
                         &name,
                         &format!("{task}: {m}"),
                         layout,
-                        &visits,
+                        &episodes,
                     ) {
                         Ok(()) => {
                             let _ = writeln!(
@@ -460,7 +461,7 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
             if !heat.is_empty() {
                 let _ = writeln!(
                     md,
-                    "### State visitation (top-down, end of episode; early vs late third of training)\n\n{heat}"
+                    "### State visitation (top-down, sampled training steps; early vs late third of training)\n\n{heat}"
                 );
             }
             if !goals.is_empty() {
@@ -474,7 +475,7 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
     let failed: Vec<&RunData> = merged
         .runs
         .values()
-        .filter(|r| r.state == "failed")
+        .filter(|r| r.state == Some(RunState::Failed))
         .collect();
     if !failed.is_empty() {
         let _ = writeln!(md, "## Failed runs\n\n| run | diagnostic |\n|---|---|");
@@ -484,15 +485,15 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
         }
         md.push('\n');
     }
-    let unfinished: Vec<&RunData> = merged
+    let unfinished: Vec<(&RunData, String)> = merged
         .runs
         .values()
-        .filter(|r| r.state != "failed" && r.state != "done")
+        .filter_map(|r| r.unfinished_because().map(|why| (r, why)))
         .collect();
     if !unfinished.is_empty() {
         let _ = writeln!(md, "## Unfinished runs\n");
-        for r in unfinished {
-            let _ = writeln!(md, "- {} ({})", r.plan.id, r.state);
+        for (r, why) in unfinished {
+            let _ = writeln!(md, "- {} ({why})", r.plan.id);
         }
         md.push('\n');
     }

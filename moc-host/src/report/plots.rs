@@ -10,7 +10,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::{Row, stats};
-use crate::runner::VisitLine;
+use crate::runlog::VisitLine;
 
 type PlotResult = Result<(), String>;
 

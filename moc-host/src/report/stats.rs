@@ -1,5 +1,7 @@
-//! Small statistics: mean, standard deviation, Student-t quantiles for 95% intervals and
-//! Welch's t-test (Student-t CDF through the regularised incomplete beta function).
+//! Small statistics: mean, standard deviation, Student-t 95% intervals and Welch's t-test
+//! (the t distribution from `statrs`).
+
+use statrs::distribution::{ContinuousCDF, StudentsT};
 
 /// Mean (NaN for no values).
 pub fn mean(x: &[f64]) -> f64 {
@@ -23,6 +25,16 @@ pub fn std(x: &[f64]) -> f64 {
     variance(x).sqrt()
 }
 
+/// Student's t with `df > 0` degrees of freedom.
+fn students_t(df: f64) -> Option<StudentsT> {
+    StudentsT::new(0.0, 1.0, df).ok()
+}
+
+/// Quantile `p` of Student's t with `df` degrees of freedom (NaN for `df <= 0`).
+pub fn t_quantile(p: f64, df: f64) -> f64 {
+    students_t(df).map_or(f64::NAN, |t| t.inverse_cdf(p))
+}
+
 /// Half width of the 95% confidence interval of the mean (Student t; NaN below two values).
 pub fn ci95_half(x: &[f64]) -> f64 {
     if x.len() < 2 {
@@ -30,99 +42,6 @@ pub fn ci95_half(x: &[f64]) -> f64 {
     }
     let n = x.len() as f64;
     t_quantile(0.975, n - 1.0) * std(x) / n.sqrt()
-}
-
-/// `ln Γ(x)` for `x > 0` (Lanczos, g = 7).
-pub fn ln_gamma(x: f64) -> f64 {
-    const G: [f64; 9] = [
-        0.999_999_999_999_809_9,
-        676.520_368_121_885_1,
-        -1_259.139_216_722_402_8,
-        771.323_428_777_653_1,
-        -176.615_029_162_140_6,
-        12.507_343_278_686_905,
-        -0.138_571_095_265_720_12,
-        9.984_369_578_019_572e-6,
-        1.505_632_735_149_311_6e-7,
-    ];
-    if x < 0.5 {
-        let pi = std::f64::consts::PI;
-        return (pi / (pi * x).sin()).ln() - ln_gamma(1.0 - x);
-    }
-    let x = x - 1.0;
-    let mut a = G[0];
-    let t = x + 7.5;
-    for (i, g) in G.iter().enumerate().skip(1) {
-        a += g / (x + i as f64);
-    }
-    0.5 * (2.0 * std::f64::consts::PI).ln() + (x + 0.5) * t.ln() - t + a.ln()
-}
-
-fn beta_cf(a: f64, b: f64, x: f64) -> f64 {
-    const TINY: f64 = 1e-300;
-    let floor = |v: f64| if v.abs() < TINY { TINY } else { v };
-    let (qab, qap, qam) = (a + b, a + 1.0, a - 1.0);
-    let mut c = 1.0;
-    let mut d = 1.0 / floor(1.0 - qab * x / qap);
-    let mut h = d;
-    // One Lentz step of the continued fraction with coefficient `aa`; returns the factor.
-    let step = |aa: f64, c: &mut f64, d: &mut f64| {
-        *d = 1.0 / floor(1.0 + aa * *d);
-        *c = floor(1.0 + aa / *c);
-        *d * *c
-    };
-    for m in 1..300 {
-        let m = m as f64;
-        let m2 = 2.0 * m;
-        h *= step(m * (b - m) * x / ((qam + m2) * (a + m2)), &mut c, &mut d);
-        let del = step(
-            -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2)),
-            &mut c,
-            &mut d,
-        );
-        h *= del;
-        if (del - 1.0).abs() < 1e-15 {
-            break;
-        }
-    }
-    h
-}
-
-/// The regularised incomplete beta function `I_x(a, b)`.
-pub fn inc_beta(a: f64, b: f64, x: f64) -> f64 {
-    if x <= 0.0 {
-        return 0.0;
-    }
-    if x >= 1.0 {
-        return 1.0;
-    }
-    let ln_front = ln_gamma(a + b) - ln_gamma(a) - ln_gamma(b) + a * x.ln() + b * (1.0 - x).ln();
-    let front = ln_front.exp();
-    if x < (a + 1.0) / (a + b + 2.0) {
-        front * beta_cf(a, b, x) / a
-    } else {
-        1.0 - front * beta_cf(b, a, 1.0 - x) / b
-    }
-}
-
-/// CDF of Student's t with `df` degrees of freedom.
-pub fn t_cdf(t: f64, df: f64) -> f64 {
-    let tail = 0.5 * inc_beta(df / 2.0, 0.5, df / (df + t * t));
-    if t >= 0.0 { 1.0 - tail } else { tail }
-}
-
-/// Quantile of Student's t (bisection on the CDF).
-pub fn t_quantile(p: f64, df: f64) -> f64 {
-    let (mut lo, mut hi) = (-1e3, 1e3);
-    for _ in 0..200 {
-        let mid = 0.5 * (lo + hi);
-        if t_cdf(mid, df) < p {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    0.5 * (lo + hi)
 }
 
 /// Result of Welch's two-sample t-test.
@@ -138,32 +57,27 @@ pub struct Welch {
     pub p: f64,
 }
 
-/// Welch's t-test of `a` against `b`; `None` when either has fewer than two values.
-pub fn welch(a: &[f64], b: &[f64]) -> Option<Welch> {
+/// Welch's t-test of `a` against `b`; why not, when either has fewer than two values or neither
+/// varies (the statistic is then undefined: no p-value, not p = 0).
+pub fn welch(a: &[f64], b: &[f64]) -> Result<Welch, &'static str> {
     if a.len() < 2 || b.len() < 2 {
-        return None;
+        return Err("need 2+ finished seeds each");
     }
     let (na, nb) = (a.len() as f64, b.len() as f64);
     let (va, vb) = (variance(a) / na, variance(b) / nb);
-    let difference = mean(a) - mean(b);
+    if !(va.is_finite() && vb.is_finite()) {
+        return Err("a value is not finite");
+    }
     let se2 = va + vb;
     if se2 <= 0.0 {
-        let p = if difference == 0.0 { 1.0 } else { 0.0 };
-        return Some(Welch {
-            difference,
-            t: if difference == 0.0 {
-                0.0
-            } else {
-                f64::INFINITY * difference.signum()
-            },
-            df: na + nb - 2.0,
-            p,
-        });
+        return Err("no variance in either group");
     }
+    let difference = mean(a) - mean(b);
     let t = difference / se2.sqrt();
     let df = se2 * se2 / (va * va / (na - 1.0) + vb * vb / (nb - 1.0));
-    let p = inc_beta(df / 2.0, 0.5, df / (df + t * t)).clamp(0.0, 1.0);
-    Some(Welch {
+    let dist = students_t(df).ok_or("degenerate degrees of freedom")?;
+    let p = (2.0 * dist.sf(t.abs())).clamp(0.0, 1.0);
+    Ok(Welch {
         difference,
         t,
         df,
@@ -181,23 +95,46 @@ mod tests {
         assert!((t_quantile(0.975, 2.0) - 4.303).abs() < 1e-3);
         assert!((t_quantile(0.975, 10.0) - 2.228).abs() < 1e-3);
         assert!((t_quantile(0.975, 1e6) - 1.960).abs() < 1e-3);
+        // scipy.stats.t.ppf(0.975, 4) and (0.975, 2.5)
+        assert!((t_quantile(0.975, 4.0) - 2.776_445_105_197_793).abs() < 1e-9);
+        assert!((t_quantile(0.975, 2.5) - 3.574_654_842_003_682).abs() < 1e-9);
+        assert!(t_quantile(0.975, 0.0).is_nan());
     }
 
     #[test]
-    fn welch_matches_reference_values() {
-        // scipy.stats.ttest_ind(a, b, equal_var=False): t = -2.8352, p = 0.02207 (df 7.9512)
+    fn welch_matches_scipy() {
+        // scipy.stats.ttest_ind(a, b, equal_var=False) (scipy 1.x):
+        // t = -3.810265188326016, p = 0.005240992888765055, df = 7.933901427501885
         let a = [19.1, 20.3, 18.8, 21.0, 19.5];
         let b = [21.4, 22.0, 20.9, 23.1, 21.7];
         let w = welch(&a, &b).unwrap();
-        let (ma, mb) = (mean(&a), mean(&b));
-        assert!((w.difference - (ma - mb)).abs() < 1e-12);
-        let va = variance(&a) / 5.0;
-        let vb = variance(&b) / 5.0;
-        assert!((w.t - (ma - mb) / (va + vb).sqrt()).abs() < 1e-12);
-        // p from the CDF directly
-        let p = 2.0 * t_cdf(-w.t.abs(), w.df);
-        assert!((w.p - p).abs() < 1e-9, "{} vs {p}", w.p);
-        assert!(w.p > 0.0 && w.p < 0.05);
-        assert!((ln_gamma(5.0) - 24f64.ln()).abs() < 1e-10);
+        assert!((w.difference - (mean(&a) - mean(&b))).abs() < 1e-12);
+        assert!((w.t - -3.810_265_188_326_016).abs() < 1e-9, "{w:?}");
+        assert!((w.df - 7.933_901_427_501_885).abs() < 1e-9, "{w:?}");
+        assert!((w.p - 0.005_240_992_888_765_055).abs() < 1e-9, "{w:?}");
+        // The test is symmetric in the sign of the difference.
+        let back = welch(&b, &a).unwrap();
+        assert_eq!(back.p, w.p);
+        assert_eq!(back.t, -w.t);
+        // One constant group: scipy gives t = 1.7320508, p = 0.2254033, df = 2.
+        let w = welch(&[1.0, 2.0, 3.0], &[1.0, 1.0, 1.0]).unwrap();
+        assert!((w.t - 1.732_050_807_568_877_4).abs() < 1e-9, "{w:?}");
+        assert!((w.p - 0.225_403_330_758_516_65).abs() < 1e-9, "{w:?}");
+        assert!((w.df - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn welch_is_undefined_without_variance_or_seeds() {
+        // Both constant: no p-value at all (the old code said p = 0 for different means).
+        assert_eq!(
+            welch(&[1.0, 1.0], &[0.0, 0.0]),
+            Err("no variance in either group")
+        );
+        assert_eq!(
+            welch(&[0.5, 0.5, 0.5], &[0.5, 0.5]),
+            Err("no variance in either group")
+        );
+        assert!(welch(&[1.0], &[1.0, 2.0]).is_err());
+        assert!(welch(&[1.0, f64::NAN], &[1.0, 2.0]).is_err());
     }
 }

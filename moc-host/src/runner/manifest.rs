@@ -1,11 +1,12 @@
-//! The sweep manifest: parsing, validation (every error is one line naming the file, the field
-//! path and the valid choices) and expansion into runs.
+//! The sweep manifest: its file format (serde derive with `deny_unknown_fields`, every error one
+//! line naming the file, the field path and the valid choices), the validated [`Manifest`], and
+//! its expansion into runs.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use moc_api::registry::{PluginKind, typed_config};
-use moc_api::{AgentConfig, CurriculumConfig, EnvConfig, EnvSpec, MocError, TeacherConfig};
+use moc_api::registry::{PluginKind, typed_config, typed_config_at};
+use moc_api::{AgentConfig, CurriculumConfig, EnvConfig, EnvSpec, TeacherConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -179,6 +180,7 @@ impl RunPlan {
             eval_every: self.eval_every,
             eval_episodes: self.eval_episodes,
             checkpoint_every: self.checkpoint_every,
+            run_id: self.id.clone(),
         }
     }
 }
@@ -200,6 +202,225 @@ pub struct Expanded {
     pub runs: Vec<RunPlan>,
 }
 
+// ------------------------------------------------------------------------------------------
+// The file format: serde derive with `deny_unknown_fields`; serde_path_to_error gives the path
+// of whatever fails. Only what serde cannot say (distinct seeds, names, cross references) is
+// checked by hand, in `parse`.
+// ------------------------------------------------------------------------------------------
+
+/// At most this many runs in a sweep (and seeds, and random-search samples): a larger one is
+/// a mistake, which would otherwise exhaust memory while being expanded.
+pub const MAX_RUNS: u64 = 100_000;
+
+/// A manifest file as written.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ManifestFile {
+    name: String,
+    seeds: Seeds,
+    budget: Positive,
+    n_envs: Option<Positive>,
+    eval: Option<EvalFile>,
+    checkpoint_every: Option<Positive>,
+    #[serde(default)]
+    plugins: Vec<String>,
+    tasks: Vec<PluginTable>,
+    agent: PluginTable,
+    reference: Option<String>,
+    methods: Vec<MethodFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EvalFile {
+    every: Option<Positive>,
+    episodes: Option<Positive>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MethodFile {
+    name: String,
+    curriculum: Option<PluginTable>,
+    teacher: Option<PluginTable>,
+    agent: Option<PluginTable>,
+    sweep: Option<SweepFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(rename_all = "kebab-case")]
+enum SweepMode {
+    Grid,
+    Random,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepFile {
+    mode: SweepMode,
+    params: BTreeMap<String, ParamFile>,
+    samples: Option<Positive>,
+    seed: Option<u64>,
+}
+
+/// A swept parameter: a list of values, or a range `{ low, high, log, int }`.
+enum ParamFile {
+    List(Vec<Value>),
+    Range(RangeFile),
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RangeFile {
+    low: f64,
+    high: f64,
+    #[serde(default)]
+    log: bool,
+    #[serde(default)]
+    int: bool,
+}
+
+impl<'de> Deserialize<'de> for ParamFile {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = ParamFile;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a list of values or a range { low, high, log, int }")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                seq: A,
+            ) -> Result<ParamFile, A::Error> {
+                Vec::<Value>::deserialize(serde::de::value::SeqAccessDeserializer::new(seq))
+                    .map(ParamFile::List)
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> Result<ParamFile, A::Error> {
+                RangeFile::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(ParamFile::Range)
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// A positive integer (`budget = 0` or `-5` is an error naming the value).
+#[derive(Clone, Copy)]
+struct Positive(u64);
+
+impl<'de> Deserialize<'de> for Positive {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_any(PositiveVisitor)
+    }
+}
+
+/// `seeds`: a count `n` (seeds `0..n`) or a list.
+enum Seeds {
+    Count(u64),
+    List(Vec<u64>),
+}
+
+impl<'de> Deserialize<'de> for Seeds {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Seeds;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a count or a list of non-negative integer seeds")
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Seeds, E> {
+                serde::de::Visitor::visit_u64(PositiveVisitor, v).map(|p| Seeds::Count(p.0))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Seeds, E> {
+                serde::de::Visitor::visit_i64(PositiveVisitor, v).map(|p| Seeds::Count(p.0))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, seq: A) -> Result<Seeds, A::Error> {
+                Vec::<u64>::deserialize(serde::de::value::SeqAccessDeserializer::new(seq))
+                    .map(Seeds::List)
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// [`Positive`]'s visitor, shared with [`Seeds`].
+struct PositiveVisitor;
+
+impl serde::de::Visitor<'_> for PositiveVisitor {
+    type Value = Positive;
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a positive integer")
+    }
+    fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Positive, E> {
+        if v == 0 {
+            return Err(E::custom("must be a positive integer, got 0"));
+        }
+        Ok(Positive(v))
+    }
+    fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Positive, E> {
+        if v <= 0 {
+            return Err(E::custom(format!("must be a positive integer, got {v}")));
+        }
+        Ok(Positive(v as u64))
+    }
+}
+
+/// A plugin table: `"name"` is shorthand for `{ type = "name" }`.
+struct PluginTable(Value);
+
+impl<'de> Deserialize<'de> for PluginTable {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = PluginTable;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a plugin name or a table with `type`")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<PluginTable, E> {
+                Ok(PluginTable(serde_json::json!({ "type": v })))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> Result<PluginTable, A::Error> {
+                Map::<String, Value>::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(|m| PluginTable(Value::Object(m)))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// A serde_path_to_error path as the docs write it: `methods[1].sweep.params."agent.lr"`.
+fn path_string(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for segment in path {
+        match segment {
+            Segment::Seq { index } => out.push_str(&format!("[{index}]")),
+            Segment::Map { key } | Segment::Enum { variant: key } => {
+                if !out.is_empty() {
+                    out.push('.');
+                }
+                if key
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+                {
+                    out.push_str(key);
+                } else {
+                    out.push_str(&format!("{key:?}"));
+                }
+            }
+            Segment::Unknown => out.push_str(if out.is_empty() { "?" } else { ".?" }),
+        }
+    }
+    out
+}
+
+/// The file and the error maker of one parse.
 struct Ctx<'a> {
     file: &'a str,
 }
@@ -209,99 +430,331 @@ impl Ctx<'_> {
         ManifestError {
             file: self.file.to_string(),
             path: path.into(),
-            message: message.into(),
+            message: message.into().replace('\n', " "),
         }
     }
 
-    fn check_keys(
+    /// Deserialises the plugin table at `path` through the registry (`type` registered for
+    /// `kind`, fields of the right types); the error names the failing field's path.
+    fn check_plugin(
         &self,
         path: &str,
-        table: &Map<String, Value>,
-        allowed: &[&str],
+        kind: PluginKind,
+        spec: &Value,
+        note: &str,
     ) -> Result<(), ManifestError> {
-        for key in table.keys() {
-            if !allowed.contains(&key.as_str()) {
-                return Err(self.err(
-                    join(path, key),
-                    format!("unknown field `{key}` (valid: {})", allowed.join(", ")),
-                ));
-            }
-        }
-        Ok(())
-    }
-
-    fn positive(&self, path: &str, v: &Value) -> Result<u64, ManifestError> {
-        match v.as_i64() {
-            Some(n) if n > 0 => Ok(n as u64),
-            Some(n) => Err(self.err(path, format!("must be a positive integer, got {n}"))),
-            None => Err(self.err(
-                path,
-                format!("expected a positive integer, got {}", kind_of(v)),
-            )),
-        }
-    }
-
-    fn string<'v>(&self, path: &str, v: &'v Value) -> Result<&'v str, ManifestError> {
-        v.as_str()
-            .ok_or_else(|| self.err(path, format!("expected a string, got {}", kind_of(v))))
-    }
-
-    fn table<'v>(&self, path: &str, v: &'v Value) -> Result<&'v Map<String, Value>, ManifestError> {
-        v.as_object()
-            .ok_or_else(|| self.err(path, format!("expected a table, got {}", kind_of(v))))
-    }
-
-    fn array<'v>(&self, path: &str, v: &'v Value) -> Result<&'v Vec<Value>, ManifestError> {
-        v.as_array()
-            .ok_or_else(|| self.err(path, format!("expected an array, got {}", kind_of(v))))
-    }
-
-    /// Maps a registry error of the plugin table at `path` to a field path and message.
-    fn plugin_err(&self, path: &str, e: MocError) -> ManifestError {
-        match e {
-            MocError::Unknown { .. } => self.err(join(path, "type"), e.to_string()),
-            other => {
-                let msg = other.to_string();
-                if msg.starts_with("type: ") {
-                    return self.err(join(path, "type"), msg.trim_start_matches("type: "));
-                }
-                // "{kind} `{name}`: field `{path}`: {inner}"
-                if let Some(start) = msg.find(": field `") {
-                    let rest = &msg[start + 9..];
-                    if let Some(end) = rest.find("`: ") {
-                        let field = &rest[..end];
-                        let inner = &rest[end + 3..];
-                        return self.err(join(path, field), format!("{}: {inner}", &msg[..start]));
-                    }
-                }
-                if let Some(start) = msg.find("unknown field `") {
-                    let rest = &msg[start + 15..];
-                    if let Some(end) = rest.find('`') {
-                        return self.err(join(path, &rest[..end]), msg.clone());
-                    }
-                }
-                self.err(path, msg)
-            }
-        }
+        let r = match kind {
+            PluginKind::Env => typed_config_at::<dyn EnvConfig>(kind, spec).map(drop),
+            PluginKind::Agent => typed_config_at::<dyn AgentConfig>(kind, spec).map(drop),
+            PluginKind::Curriculum => typed_config_at::<dyn CurriculumConfig>(kind, spec).map(drop),
+            PluginKind::Teacher => typed_config_at::<dyn TeacherConfig>(kind, spec).map(drop),
+            other => unreachable!("a manifest names no {other} at the top of a table"),
+        };
+        r.map_err(|e| self.err(join(path, &e.field), format!("{}{note}", e.error)))
     }
 }
 
 fn join(path: &str, key: &str) -> String {
-    if path.is_empty() {
-        key.to_string()
-    } else {
-        format!("{path}.{key}")
+    match (path.is_empty(), key.is_empty()) {
+        (_, true) => path.to_string(),
+        (true, false) => key.to_string(),
+        (false, false) => format!("{path}.{key}"),
     }
 }
 
-fn kind_of(v: &Value) -> String {
-    match v {
-        Value::Null => "nothing".into(),
-        Value::Bool(b) => format!("boolean {b}"),
-        Value::Number(n) => format!("number {n}"),
-        Value::String(s) => format!("string {s:?}"),
-        Value::Array(_) => "an array".into(),
-        Value::Object(_) => "a table".into(),
+/// Reads and validates a manifest file (loading its native plugins first).
+pub fn load(path: &Path) -> Result<Manifest, ManifestError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| ManifestError {
+        file: file.clone(),
+        path: String::new(),
+        message: format!("cannot read: {e}"),
+    })?;
+    let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    parse(&file, &text, &base)
+}
+
+/// Parses manifest `text` and checks every field and every plugin table against the registry
+/// (`type` registered, fields of the right types; every sweep point too); `file` names it in
+/// errors, `base` resolves `plugins`, which are loaded (once per process) before plugin names
+/// are checked. Building the plugins against each task is [`crate::runner::prepare`]'s part.
+pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestError> {
+    let ctx = Ctx { file };
+    let table: toml::Table = toml::from_str(text).map_err(|e| {
+        let at = e
+            .span()
+            .map(|s| {
+                let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
+                format!("line {line}: ")
+            })
+            .unwrap_or_default();
+        ctx.err("", format!("{at}invalid TOML: {}", e.message()))
+    })?;
+    let root =
+        serde_json::to_value(&table).map_err(|e| ctx.err("", format!("invalid TOML: {e}")))?;
+    let raw: ManifestFile = serde_path_to_error::deserialize(root)
+        .map_err(|e| ctx.err(path_string(e.path()), e.into_inner().to_string()))?;
+
+    if raw.name.is_empty() {
+        return Err(ctx.err("name", "must not be empty"));
+    }
+    let seeds = match raw.seeds {
+        Seeds::Count(n) if n > MAX_RUNS => {
+            return Err(ctx.err("seeds", format!("{n} seeds: at most {MAX_RUNS}")));
+        }
+        Seeds::Count(n) => (0..n).collect(),
+        Seeds::List(list) => {
+            if list.is_empty() {
+                return Err(ctx.err("seeds", "must list at least one seed"));
+            }
+            for (i, s) in list.iter().enumerate() {
+                if list[..i].contains(s) {
+                    return Err(ctx.err(format!("seeds[{i}]"), format!("seed {s} is listed twice")));
+                }
+            }
+            list
+        }
+    };
+    let budget = raw.budget.0;
+    let eval = raw.eval.unwrap_or(EvalFile {
+        every: None,
+        episodes: None,
+    });
+    let eval_every = eval.every.map_or((budget / 10).max(1), |p| p.0);
+    let eval_episodes = eval.episodes.map_or(10, |p| p.0 as usize);
+    let checkpoint_every = raw.checkpoint_every.map_or(eval_every, |p| p.0);
+
+    for (i, rel) in raw.plugins.iter().enumerate() {
+        let path = format!("plugins[{i}]");
+        let full = base.join(rel);
+        if !full.exists() {
+            return Err(ctx.err(
+                path,
+                format!("native library {} does not exist", full.display()),
+            ));
+        }
+        load_native(&full).map_err(|e| ctx.err(&path, e))?;
+    }
+
+    if raw.tasks.is_empty() {
+        return Err(ctx.err("tasks", "must list at least one task"));
+    }
+    let mut tasks: Vec<Task> = Vec::new();
+    for (i, t) in raw.tasks.into_iter().enumerate() {
+        let env = t.0;
+        ctx.check_plugin(&format!("tasks[{i}]"), PluginKind::Env, &env, "")?;
+        let label = env["type"].as_str().unwrap_or_default().to_string();
+        tasks.push(Task { label, env });
+    }
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    for t in &tasks {
+        *counts.entry(t.label.clone()).or_default() += 1;
+    }
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    for t in &mut tasks {
+        if counts[&t.label] > 1 {
+            let k = seen.entry(t.label.clone()).or_default();
+            t.label = format!("{}#{k}", t.label);
+            *k += 1;
+        }
+    }
+
+    let agent = raw.agent.0;
+    ctx.check_plugin("agent", PluginKind::Agent, &agent, "")?;
+
+    if raw.methods.is_empty() {
+        return Err(ctx.err("methods", "must list at least one [[methods]] table"));
+    }
+    let mut methods = Vec::new();
+    let mut names = BTreeSet::new();
+    let mut total_points = 0u64;
+    for (i, m) in raw.methods.into_iter().enumerate() {
+        let path = format!("methods[{i}]");
+        if m.name.is_empty() || m.name.contains('/') {
+            return Err(ctx.err(
+                format!("{path}.name"),
+                "must be non-empty and contain no `/`",
+            ));
+        }
+        if !names.insert(m.name.clone()) {
+            return Err(ctx.err(
+                format!("{path}.name"),
+                format!("method `{}` is defined twice", m.name),
+            ));
+        }
+        if m.curriculum.is_some() && m.teacher.is_some() {
+            return Err(ctx.err(&path, "set either `curriculum` or `teacher`, not both"));
+        }
+        let sweep = m
+            .sweep
+            .map(|s| sweep_from_file(&ctx, &format!("{path}.sweep"), s))
+            .transpose()?;
+        let method = Method {
+            name: m.name,
+            curriculum: m.curriculum.map(|t| t.0),
+            teacher: m.teacher.map(|t| t.0),
+            agent: m.agent.map(|t| t.0),
+            sweep,
+        };
+        let points = point_count(&method);
+        total_points = total_points.saturating_add(points);
+        let runs = total_points
+            .saturating_mul(tasks.len() as u64)
+            .saturating_mul(seeds.len() as u64);
+        if runs > MAX_RUNS {
+            return Err(ctx.err(
+                &path,
+                format!("the sweep grows to more than {MAX_RUNS} runs ({runs} so far)"),
+            ));
+        }
+        for (k, point) in sweep_points(&method).into_iter().enumerate() {
+            let (agent, curriculum, teacher) = method_configs(&method, &agent, &point)
+                .map_err(|(p, msg)| ctx.err(format!("{path}.{p}"), msg))?;
+            let note = point_note(k, &point);
+            ctx.check_plugin(&format!("{path}.agent"), PluginKind::Agent, &agent, &note)?;
+            if let Some(c) = &curriculum {
+                let p = format!("{path}.curriculum");
+                ctx.check_plugin(&p, PluginKind::Curriculum, c, &note)?;
+            }
+            if let Some(t) = &teacher {
+                ctx.check_plugin(&format!("{path}.teacher"), PluginKind::Teacher, t, &note)?;
+            }
+        }
+        methods.push(method);
+    }
+
+    let manifest = Manifest {
+        name: raw.name,
+        seeds,
+        budget,
+        n_envs: raw.n_envs.map_or(1, |p| p.0 as usize),
+        eval_every,
+        eval_episodes,
+        checkpoint_every,
+        plugins: raw.plugins,
+        tasks,
+        agent,
+        reference: None,
+        methods,
+    };
+    let expanded_names = manifest.method_names();
+    if let Some(r) = &raw.reference
+        && !expanded_names.iter().any(|n| n == r)
+    {
+        return Err(ctx.err(
+            "reference",
+            format!("no method `{r}` (methods: {})", expanded_names.join(", ")),
+        ));
+    }
+    Ok(Manifest {
+        reference: raw.reference,
+        ..manifest
+    })
+}
+
+/// ` (sweep point pK: a = 1, b = 2)` for a sweep point, empty without a sweep.
+pub(crate) fn point_note(k: usize, point: &BTreeMap<String, Value>) -> String {
+    if point.is_empty() {
+        return String::new();
+    }
+    let kv: Vec<String> = point.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+    format!(" (sweep point p{k}: {})", kv.join(", "))
+}
+
+/// A sweep as written, checked: parameter keys name a table, grid values are non-empty
+/// lists, ranges are ordered (and positive with `log`), `samples` only and always for
+/// `random`.
+fn sweep_from_file(ctx: &Ctx, path: &str, s: SweepFile) -> Result<Sweep, ManifestError> {
+    let params_path = format!("{path}.params");
+    if s.params.is_empty() {
+        return Err(ctx.err(&params_path, "must name at least one parameter"));
+    }
+    let key_path = |k: &str| format!("{params_path}.{k:?}");
+    for key in s.params.keys() {
+        let head = key.split('.').next().unwrap_or_default();
+        if !["curriculum", "teacher", "agent"].contains(&head) || !key.contains('.') {
+            return Err(ctx.err(
+                key_path(key),
+                "a parameter is `curriculum.FIELD`, `teacher.FIELD` or `agent.FIELD`",
+            ));
+        }
+    }
+    match s.mode {
+        SweepMode::Grid => {
+            for (field, given) in [("samples", s.samples.is_some()), ("seed", s.seed.is_some())] {
+                if given {
+                    return Err(ctx.err(
+                        format!("{path}.{field}"),
+                        "only for mode = \"random\" (a grid takes every combination)",
+                    ));
+                }
+            }
+            let mut params = BTreeMap::new();
+            for (k, v) in s.params {
+                match v {
+                    ParamFile::List(list) if !list.is_empty() => {
+                        params.insert(k, list);
+                    }
+                    ParamFile::List(_) => {
+                        return Err(ctx.err(key_path(&k), "must list at least one value"));
+                    }
+                    ParamFile::Range(_) => {
+                        return Err(ctx.err(
+                            key_path(&k),
+                            "a grid takes a list of values (ranges are for mode = \"random\")",
+                        ));
+                    }
+                }
+            }
+            Ok(Sweep::Grid { params })
+        }
+        SweepMode::Random => {
+            let samples = s.samples.ok_or_else(|| {
+                ctx.err(
+                    format!("{path}.samples"),
+                    "missing (required for mode = \"random\")",
+                )
+            })?;
+            if samples.0 > MAX_RUNS {
+                return Err(ctx.err(
+                    format!("{path}.samples"),
+                    format!("{} samples: at most {MAX_RUNS}", samples.0),
+                ));
+            }
+            let mut params = BTreeMap::new();
+            for (k, v) in s.params {
+                let dist = match v {
+                    ParamFile::List(list) if !list.is_empty() => Dist::Choice(list),
+                    ParamFile::List(_) => {
+                        return Err(ctx.err(key_path(&k), "must list at least one value"));
+                    }
+                    ParamFile::Range(r) => {
+                        let ok = r.low.is_finite()
+                            && r.high.is_finite()
+                            && r.low <= r.high
+                            && (!r.log || r.low > 0.0);
+                        if !ok {
+                            return Err(ctx.err(
+                                key_path(&k),
+                                "need finite low <= high (and low > 0 with log = true)",
+                            ));
+                        }
+                        Dist::Range {
+                            low: r.low,
+                            high: r.high,
+                            log: r.log,
+                            int: r.int,
+                        }
+                    }
+                };
+                params.insert(k, dist);
+            }
+            Ok(Sweep::Random {
+                samples: samples.0 as usize,
+                seed: s.seed.unwrap_or(0),
+                params,
+            })
+        }
     }
 }
 
@@ -328,280 +781,6 @@ pub fn merge(base: &Value, over: &Value) -> Value {
     }
 }
 
-/// A plugin table: a string is shorthand for `{ type = "..." }`.
-fn plugin_table(ctx: &Ctx, path: &str, v: &Value) -> Result<Value, ManifestError> {
-    match v {
-        Value::String(s) => Ok(serde_json::json!({ "type": s })),
-        Value::Object(_) => Ok(v.clone()),
-        other => Err(ctx.err(
-            path,
-            format!(
-                "expected a plugin name or a table with `type`, got {}",
-                kind_of(other)
-            ),
-        )),
-    }
-}
-
-/// Reads and validates a manifest file (loading its native plugins first).
-pub fn load(path: &Path) -> Result<Manifest, ManifestError> {
-    let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ManifestError {
-        file: file.clone(),
-        path: String::new(),
-        message: format!("cannot read: {e}"),
-    })?;
-    let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    parse(&file, &text, &base)
-}
-
-/// Parses and validates manifest `text`; `file` names it in errors, `base` resolves `plugins`.
-/// Native plugins are loaded (once per process) before plugin names are checked.
-pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestError> {
-    let ctx = Ctx { file };
-    let table: toml::Table = toml::from_str(text).map_err(|e| {
-        let msg = e.message().replace('\n', " ");
-        let at = e
-            .span()
-            .map(|s| {
-                let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
-                format!("line {line}: ")
-            })
-            .unwrap_or_default();
-        ctx.err("", format!("{at}invalid TOML: {msg}"))
-    })?;
-    let root =
-        serde_json::to_value(&table).map_err(|e| ctx.err("", format!("invalid TOML: {e}")))?;
-    let root = ctx.table("", &root)?;
-    ctx.check_keys(
-        "",
-        root,
-        &[
-            "name",
-            "seeds",
-            "budget",
-            "n_envs",
-            "eval",
-            "checkpoint_every",
-            "plugins",
-            "tasks",
-            "agent",
-            "reference",
-            "methods",
-        ],
-    )?;
-    let need = |k: &str| root.get(k).ok_or_else(|| ctx.err(k, "missing (required)"));
-
-    let name = ctx.string("name", need("name")?)?.to_string();
-    if name.is_empty() {
-        return Err(ctx.err("name", "must not be empty"));
-    }
-    let seeds = match need("seeds")? {
-        Value::Array(list) => {
-            let mut seeds = Vec::new();
-            for (i, s) in list.iter().enumerate() {
-                let p = format!("seeds[{i}]");
-                match s.as_i64() {
-                    Some(n) if n >= 0 => {
-                        if seeds.contains(&(n as u64)) {
-                            return Err(ctx.err(p, format!("seed {n} is listed twice")));
-                        }
-                        seeds.push(n as u64)
-                    }
-                    _ => {
-                        return Err(ctx.err(
-                            p,
-                            format!("expected a non-negative integer, got {}", kind_of(s)),
-                        ));
-                    }
-                }
-            }
-            if seeds.is_empty() {
-                return Err(ctx.err("seeds", "must list at least one seed"));
-            }
-            seeds
-        }
-        v @ Value::Number(_) => (0..ctx.positive("seeds", v)?).collect(),
-        other => {
-            return Err(ctx.err(
-                "seeds",
-                format!(
-                    "expected a count or a list of seeds, got {}",
-                    kind_of(other)
-                ),
-            ));
-        }
-    };
-    let budget = ctx.positive("budget", need("budget")?)?;
-    let n_envs = match root.get("n_envs") {
-        Some(v) => ctx.positive("n_envs", v)? as usize,
-        None => 1,
-    };
-    let (mut eval_every, mut eval_episodes) = ((budget / 10).max(1), 10usize);
-    if let Some(v) = root.get("eval") {
-        let t = ctx.table("eval", v)?;
-        ctx.check_keys("eval", t, &["every", "episodes"])?;
-        if let Some(v) = t.get("every") {
-            eval_every = ctx.positive("eval.every", v)?;
-        }
-        if let Some(v) = t.get("episodes") {
-            eval_episodes = ctx.positive("eval.episodes", v)? as usize;
-        }
-    }
-    let checkpoint_every = match root.get("checkpoint_every") {
-        Some(v) => ctx.positive("checkpoint_every", v)?,
-        None => eval_every,
-    };
-
-    let mut plugins = Vec::new();
-    if let Some(v) = root.get("plugins") {
-        for (i, p) in ctx.array("plugins", v)?.iter().enumerate() {
-            let path = format!("plugins[{i}]");
-            let rel = ctx.string(&path, p)?;
-            let full = base.join(rel);
-            if !full.exists() {
-                return Err(ctx.err(
-                    path,
-                    format!("native library {} does not exist", full.display()),
-                ));
-            }
-            load_native(&full).map_err(|e| ctx.err(&path, e))?;
-            plugins.push(rel.to_string());
-        }
-    }
-
-    // Tasks.
-    let task_list = ctx.array("tasks", need("tasks")?)?;
-    if task_list.is_empty() {
-        return Err(ctx.err("tasks", "must list at least one task"));
-    }
-    let mut tasks: Vec<Task> = Vec::new();
-    for (i, t) in task_list.iter().enumerate() {
-        let path = format!("tasks[{i}]");
-        let env = plugin_table(&ctx, &path, t)?;
-        check_plugin(&ctx, &path, PluginKind::Env, &env)?;
-        let ty = env["type"].as_str().unwrap_or_default().to_string();
-        tasks.push(Task { label: ty, env });
-    }
-    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
-    for t in &tasks {
-        *counts.entry(t.label.clone()).or_default() += 1;
-    }
-    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
-    for t in &mut tasks {
-        if counts[&t.label] > 1 {
-            let k = seen.entry(t.label.clone()).or_default();
-            let label = format!("{}#{k}", t.label);
-            *k += 1;
-            t.label = label;
-        }
-    }
-
-    let agent = plugin_table(&ctx, "agent", need("agent")?)?;
-    check_plugin(&ctx, "agent", PluginKind::Agent, &agent)?;
-
-    // Methods.
-    let method_list = ctx.array("methods", need("methods")?)?;
-    if method_list.is_empty() {
-        return Err(ctx.err("methods", "must list at least one [[methods]] table"));
-    }
-    let mut methods = Vec::new();
-    let mut names = BTreeSet::new();
-    for (i, m) in method_list.iter().enumerate() {
-        let path = format!("methods[{i}]");
-        let t = ctx.table(&path, m)?;
-        ctx.check_keys(
-            &path,
-            t,
-            &["name", "curriculum", "teacher", "agent", "sweep"],
-        )?;
-        let name_path = format!("{path}.name");
-        let name = ctx
-            .string(
-                &name_path,
-                t.get("name")
-                    .ok_or_else(|| ctx.err(&name_path, "missing (required)"))?,
-            )?
-            .to_string();
-        if name.is_empty() || name.contains('/') {
-            return Err(ctx.err(name_path, "must be non-empty and contain no `/`"));
-        }
-        if !names.insert(name.clone()) {
-            return Err(ctx.err(name_path, format!("method `{name}` is defined twice")));
-        }
-        let curriculum = t
-            .get("curriculum")
-            .map(|v| plugin_table(&ctx, &format!("{path}.curriculum"), v))
-            .transpose()?;
-        let teacher = t
-            .get("teacher")
-            .map(|v| plugin_table(&ctx, &format!("{path}.teacher"), v))
-            .transpose()?;
-        if curriculum.is_some() && teacher.is_some() {
-            return Err(ctx.err(&path, "set either `curriculum` or `teacher`, not both"));
-        }
-        let agent_over = t
-            .get("agent")
-            .map(|v| plugin_table(&ctx, &format!("{path}.agent"), v))
-            .transpose()?;
-        let sweep = t
-            .get("sweep")
-            .map(|v| parse_sweep(&ctx, &format!("{path}.sweep"), v))
-            .transpose()?;
-        let method = Method {
-            name,
-            curriculum,
-            teacher,
-            agent: agent_over,
-            sweep,
-        };
-        for (k, point) in sweep_points(&method).into_iter().enumerate() {
-            let configs = method_configs(&method, &agent, &point)
-                .map_err(|(p, msg)| ctx.err(format!("{path}.{p}"), msg))?;
-            let where_ = if method.sweep.is_some() {
-                format!("{path}(sweep point {k})")
-            } else {
-                path.clone()
-            };
-            check_method(&ctx, &where_, &configs)?;
-        }
-        methods.push(method);
-    }
-
-    let manifest_partial = Manifest {
-        name,
-        seeds,
-        budget,
-        n_envs,
-        eval_every,
-        eval_episodes,
-        checkpoint_every,
-        plugins,
-        tasks,
-        agent,
-        reference: None,
-        methods,
-    };
-    let expanded_names = manifest_partial.method_names();
-    let reference = match root.get("reference") {
-        Some(v) => {
-            let r = ctx.string("reference", v)?;
-            if !expanded_names.iter().any(|n| n == r) {
-                return Err(ctx.err(
-                    "reference",
-                    format!("no method `{r}` (methods: {})", expanded_names.join(", ")),
-                ));
-            }
-            Some(r.to_string())
-        }
-        None => None,
-    };
-    Ok(Manifest {
-        reference,
-        ..manifest_partial
-    })
-}
-
 fn load_native(path: &Path) -> Result<(), String> {
     use std::sync::Mutex;
     static LOADED: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
@@ -615,119 +794,14 @@ fn load_native(path: &Path) -> Result<(), String> {
     Ok(())
 }
 
-fn parse_sweep(ctx: &Ctx, path: &str, v: &Value) -> Result<Sweep, ManifestError> {
-    let t = ctx.table(path, v)?;
-    let mode_path = format!("{path}.mode");
-    let mode = ctx.string(
-        &mode_path,
-        t.get("mode")
-            .ok_or_else(|| ctx.err(&mode_path, "missing (valid: grid, random)"))?,
-    )?;
-    let params_path = format!("{path}.params");
-    let params = ctx.table(
-        &params_path,
-        t.get("params")
-            .ok_or_else(|| ctx.err(&params_path, "missing (a table \"table.field\" = values)"))?,
-    )?;
-    if params.is_empty() {
-        return Err(ctx.err(&params_path, "must name at least one parameter"));
-    }
-    for key in params.keys() {
-        let head = key.split('.').next().unwrap_or_default();
-        if !["curriculum", "teacher", "agent"].contains(&head) || !key.contains('.') {
-            return Err(ctx.err(
-                format!("{params_path}.\"{key}\""),
-                "a parameter is `curriculum.FIELD`, `teacher.FIELD` or `agent.FIELD`",
-            ));
-        }
-    }
-    match mode {
-        "grid" => {
-            ctx.check_keys(path, t, &["mode", "params"])?;
-            let mut out = BTreeMap::new();
-            for (k, v) in params {
-                let p = format!("{params_path}.\"{k}\"");
-                let list = ctx.array(&p, v)?;
-                if list.is_empty() {
-                    return Err(ctx.err(p, "must list at least one value"));
-                }
-                out.insert(k.clone(), list.clone());
-            }
-            Ok(Sweep::Grid { params: out })
-        }
-        "random" => {
-            ctx.check_keys(path, t, &["mode", "params", "samples", "seed"])?;
-            let sp = format!("{path}.samples");
-            let samples = ctx.positive(
-                &sp,
-                t.get("samples")
-                    .ok_or_else(|| ctx.err(&sp, "missing (required for mode = \"random\")"))?,
-            )? as usize;
-            let seed = match t.get("seed") {
-                Some(v) => v.as_u64().ok_or_else(|| {
-                    ctx.err(
-                        format!("{path}.seed"),
-                        format!("expected a non-negative integer, got {}", kind_of(v)),
-                    )
-                })?,
-                None => 0,
-            };
-            let mut out = BTreeMap::new();
-            for (k, v) in params {
-                let p = format!("{params_path}.\"{k}\"");
-                let dist = match v {
-                    Value::Array(list) if !list.is_empty() => Dist::Choice(list.clone()),
-                    Value::Object(r) => {
-                        ctx.check_keys(&p, r, &["low", "high", "log", "int"])?;
-                        let num = |f: &str| {
-                            r.get(f).and_then(Value::as_f64).ok_or_else(|| {
-                                ctx.err(format!("{p}.{f}"), "expected a number (required)")
-                            })
-                        };
-                        let flag = |f: &str| match r.get(f) {
-                            None => Ok(false),
-                            Some(Value::Bool(b)) => Ok(*b),
-                            Some(o) => Err(ctx.err(
-                                format!("{p}.{f}"),
-                                format!("expected a boolean, got {}", kind_of(o)),
-                            )),
-                        };
-                        let (low, high, log, int) =
-                            (num("low")?, num("high")?, flag("log")?, flag("int")?);
-                        if low > high || (log && low <= 0.0) {
-                            return Err(
-                                ctx.err(&p, "need low <= high (and low > 0 with log = true)")
-                            );
-                        }
-                        Dist::Range {
-                            low,
-                            high,
-                            log,
-                            int,
-                        }
-                    }
-                    other => {
-                        return Err(ctx.err(
-                            p,
-                            format!(
-                                "expected a non-empty list or {{ low, high, log, int }}, got {}",
-                                kind_of(other)
-                            ),
-                        ));
-                    }
-                };
-                out.insert(k.clone(), dist);
-            }
-            Ok(Sweep::Random {
-                samples,
-                seed,
-                params: out,
-            })
-        }
-        other => Err(ctx.err(
-            mode_path,
-            format!("unknown mode `{other}` (valid: grid, random)"),
-        )),
+/// How many points [`sweep_points`] gives (without making them).
+fn point_count(method: &Method) -> u64 {
+    match &method.sweep {
+        None => 1,
+        Some(Sweep::Grid { params }) => params
+            .values()
+            .fold(1u64, |n, v| n.saturating_mul(v.len() as u64)),
+        Some(Sweep::Random { samples, .. }) => *samples as u64,
     }
 }
 
@@ -797,7 +871,7 @@ pub fn sweep_points(method: &Method) -> Vec<BTreeMap<String, Value>> {
 /// The (agent, curriculum, teacher) configs of a method at a sweep point; the error carries
 /// the sub-path and message.
 #[allow(clippy::type_complexity)]
-fn method_configs(
+pub(crate) fn method_configs(
     method: &Method,
     base_agent: &Value,
     point: &BTreeMap<String, Value>,
@@ -843,80 +917,6 @@ fn set_path(target: &mut Value, path: &str, value: Value) {
             .entry(part.to_string())
             .or_insert_with(|| Value::Object(Map::new()));
     }
-}
-
-#[allow(clippy::type_complexity)]
-fn check_method(
-    ctx: &Ctx,
-    path: &str,
-    configs: &(Value, Option<Value>, Option<Value>),
-) -> Result<(), ManifestError> {
-    let (agent, curriculum, teacher) = configs;
-    check_plugin(ctx, &format!("{path}.agent"), PluginKind::Agent, agent)?;
-    if let Some(c) = curriculum {
-        check_plugin(
-            ctx,
-            &format!("{path}.curriculum"),
-            PluginKind::Curriculum,
-            c,
-        )?;
-    }
-    if let Some(t) = teacher {
-        check_plugin(ctx, &format!("{path}.teacher"), PluginKind::Teacher, t)?;
-    }
-    Ok(())
-}
-
-fn typed_check(kind: PluginKind, spec: &Value) -> Result<(), MocError> {
-    match kind {
-        PluginKind::Env => typed_config::<dyn EnvConfig>(kind, spec).map(drop),
-        PluginKind::Agent => typed_config::<dyn AgentConfig>(kind, spec).map(drop),
-        PluginKind::Curriculum => typed_config::<dyn CurriculumConfig>(kind, spec).map(drop),
-        PluginKind::Teacher => typed_config::<dyn TeacherConfig>(kind, spec).map(drop),
-        other => Err(MocError::invalid(format!(
-            "a manifest cannot name a {other} here"
-        ))),
-    }
-}
-
-/// Deserialises a plugin table through the registry; on an error without a field path (the
-/// typetag content buffer loses it) finds the offending field by trying each one alone over
-/// the plugin's default config.
-fn check_plugin(
-    ctx: &Ctx,
-    path: &str,
-    kind: PluginKind,
-    spec: &Value,
-) -> Result<(), ManifestError> {
-    let Err(e) = typed_check(kind, spec) else {
-        return Ok(());
-    };
-    let first = ctx.plugin_err(path, e);
-    if first.path != path {
-        return Err(first);
-    }
-    let name = spec.get("type").and_then(Value::as_str).unwrap_or_default();
-    let default = moc_api::registry::plugins()
-        .into_iter()
-        .find(|p| p.kind == kind && p.name == name)
-        .map(|p| p.config);
-    if let (Some(Value::Object(default)), Some(fields)) = (default, spec.as_object()) {
-        for (k, v) in fields {
-            if k == "type" {
-                continue;
-            }
-            let mut one = default.clone();
-            one.insert(k.clone(), v.clone());
-            if let Err(e) = typed_check(kind, &Value::Object(one)) {
-                let located = ctx.plugin_err(path, e);
-                if located.path == path {
-                    return Err(ctx.err(join(path, k), located.message));
-                }
-                return Err(located);
-            }
-        }
-    }
-    Err(first)
 }
 
 /// Builds one copy of a task's env to read its spec (layout, episode length).

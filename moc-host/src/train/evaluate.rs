@@ -1,0 +1,113 @@
+//! Step 3 of an iteration: evaluation. Deterministic actions on `eval_episodes` tasks of the
+//! env's own distribution (seeded per evaluation, so every method of a sweep is measured on
+//! the same tasks), on a separate env copy, with the context the curriculum gives each task.
+
+use anyhow::Context;
+use moc_api::Info;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::{EvalRow, Trainer, crossed, first_non_finite, mix, streams};
+
+impl Trainer<'_> {
+    /// Whether the update that started at `steps_before` ends with an evaluation: one every
+    /// `eval_every` env steps, and one at the end of the budget.
+    pub(super) fn evaluation_due(&self, steps_before: u64) -> bool {
+        let last_round = self.env_steps >= self.spec.budget;
+        self.spec.eval_episodes > 0
+            && (crossed(steps_before, self.env_steps, self.spec.eval_every)
+                || (last_round
+                    && self.eval_rows.last().map(|r| r.env_steps) != Some(self.env_steps)))
+    }
+
+    /// Evaluates now and reports the row.
+    pub(super) fn evaluate_now(&mut self) -> anyhow::Result<()> {
+        let mut row = self.evaluate(self.eval_rows.len() as u64)?;
+        row.env_steps = self.env_steps;
+        row.wall_seconds = self.wall();
+        self.bar.set_message(format!(
+            "eval reward {:.2} success {:.2}",
+            row.mean_episode_reward, row.success_rate
+        ));
+        self.observer.on_eval(&row);
+        self.eval_rows.push(row);
+        Ok(())
+    }
+
+    /// The `eval_index`-th evaluation (`env_steps` and `wall_seconds` left 0).
+    fn evaluate(&mut self, eval_index: u64) -> anyhow::Result<EvalRow> {
+        let env = self.eval_env.as_mut();
+        let max_len = env.spec().episode_length.saturating_mul(2) + 10;
+        let context_dim = self.curriculum.context_dim();
+        let (mut ret_sum, mut frac_sum, mut solved) = (0.0f64, 0.0f64, 0usize);
+        let base = mix(mix(self.spec.seed, streams::EVALUATION), eval_index);
+        let episodes = self.spec.eval_episodes;
+        let where_ = |k: usize, t: usize| format!("evaluation {eval_index}, episode {k}, step {t}");
+        for k in 0..episodes {
+            // A task of the env's own distribution, and the context the curriculum gives for it.
+            let mut task_rng = ChaCha8Rng::seed_from_u64(mix(base, 2 * k as u64 + 1));
+            let task = env.sample_task(&mut task_rng);
+            let ctx = self.curriculum.evaluation_context(&task);
+            if ctx.len() != context_dim {
+                anyhow::bail!(
+                    "curriculum gave an evaluation context of {} values, declared {context_dim}",
+                    ctx.len()
+                );
+            }
+            let mut obs = env
+                .reset(mix(base, 2 * k as u64), &task)
+                .context("evaluation reset")?;
+            let mut ret = 0.0f64;
+            let mut info = Info::default();
+            for t in 0..max_len {
+                if let Some((i, v)) = first_non_finite(&obs) {
+                    anyhow::bail!(
+                        "numeric failure: env `{}` gave observation[{i}] = {v} ({})",
+                        self.env_spec.name,
+                        where_(k, t)
+                    );
+                }
+                let out = self.agent.act(&obs, &ctx, true);
+                if let Some((i, v)) = first_non_finite(&out.actions) {
+                    anyhow::bail!(
+                        "numeric failure: agent `{}` gave action[{i}] = {v} ({})",
+                        self.spec
+                            .agent
+                            .get("type")
+                            .and_then(|t| t.as_str())
+                            .unwrap_or("?"),
+                        where_(k, t)
+                    );
+                }
+                let st = env
+                    .step(&out.actions)
+                    .with_context(|| format!("evaluation step ({})", where_(k, t)))?;
+                if !st.reward.is_finite() {
+                    anyhow::bail!(
+                        "numeric failure: env `{}` gave the reward {} ({})",
+                        self.env_spec.name,
+                        st.reward,
+                        where_(k, t)
+                    );
+                }
+                ret += st.reward as f64;
+                info = st.info.clone();
+                obs = st.obs;
+                if st.terminated || st.truncated {
+                    break;
+                }
+            }
+            ret_sum += ret;
+            frac_sum += info.fractional_success as f64;
+            solved += info.success as usize;
+        }
+        let m = episodes.max(1) as f64;
+        Ok(EvalRow {
+            env_steps: 0,
+            mean_episode_reward: ret_sum / m,
+            fractional_success: frac_sum / m,
+            success_rate: solved as f64 / m,
+            wall_seconds: 0.0,
+        })
+    }
+}
