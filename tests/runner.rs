@@ -297,6 +297,19 @@ fn bad_inputs_name_file_field_and_choices_and_write_nothing() {
             vec!["methods[1].teacher", "fit_rate"],
         ),
         (
+            "alp-gmm EM tolerance of 0",
+            real.replace("fit_rate = 50", "fit_rate = 50, em = { tol = 0.0 }"),
+            vec!["methods[1].teacher", "em.tol"],
+        ),
+        (
+            "goal-gan negative learning rate",
+            real.replace(
+                "teacher = { type = \"alp-gmm\", fit_rate = 50 }",
+                "teacher = { type = \"goal-gan\", gan = { learning_rate = -1.0 } }",
+            ),
+            vec!["methods[1].teacher", "gan.learning_rate"],
+        ),
+        (
             "typo in a MOC module type",
             real.replace("type = \"subgoal\"", "type = \"subgaol\""),
             vec![

@@ -122,18 +122,36 @@ const KEYS: &str = "n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range
 
 impl PpoConfig {
     fn validate(&self) -> Result<()> {
-        let bad = |m: &str| Err(MocError::invalid(format!("agent `ppo`: {m}")));
-        if self.n_steps == 0 || self.batch_size == 0 || self.n_epochs == 0 {
-            return bad("n_steps, batch_size and n_epochs must be positive");
+        let bad = |field: &str, want: &str, got: String| {
+            Err(MocError::invalid(format!(
+                "agent `ppo`: {field} = {got} must be {want}"
+            )))
+        };
+        for (field, v) in [
+            ("n_steps", self.n_steps),
+            ("batch_size", self.batch_size),
+            ("n_epochs", self.n_epochs),
+        ] {
+            if v == 0 {
+                return bad(field, "positive", v.to_string());
+            }
         }
-        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
-            return bad("gamma and gae_lambda must lie in [0, 1]");
+        for (field, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(field, "in [0, 1]", v.to_string());
+            }
         }
-        if self.clip_range <= 0.0 || self.learning_rate <= 0.0 || self.max_grad_norm <= 0.0 {
-            return bad("clip_range, learning_rate and max_grad_norm must be positive");
+        for (field, v) in [
+            ("clip_range", self.clip_range),
+            ("learning_rate", self.learning_rate),
+            ("max_grad_norm", self.max_grad_norm),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, "positive", v.to_string());
+            }
         }
         if self.net_arch.contains(&0) {
-            return bad("net_arch sizes must be positive");
+            return bad("net_arch", "positive sizes", format!("{:?}", self.net_arch));
         }
         Ok(())
     }

@@ -83,6 +83,7 @@ impl TeacherConfig for AlpGmmConfig {
             )));
         }
         check_unit("alp-gmm", "random_task_ratio", self.random_task_ratio)?;
+        self.em.validate("alp-gmm")?;
         Ok(Box::new(AlpGmmTeacher::new(self.clone(), space, seed)))
     }
 }

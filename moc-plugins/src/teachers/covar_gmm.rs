@@ -86,6 +86,7 @@ impl CovarGmmConfig {
             )));
         }
         check_unit("covar-gmm", "random_task_ratio", self.random_task_ratio)?;
+        self.em.validate("covar-gmm")?;
         Ok(CovarGmmTeacher {
             config: self.clone(),
             space,

@@ -39,6 +39,28 @@ impl Default for EmOptions {
     }
 }
 
+impl EmOptions {
+    /// Range checks (`teacher` names the teacher in the error): at least one iteration, a
+    /// positive tolerance, a non-negative regulariser.
+    pub fn validate(&self, teacher: &str) -> moc_api::Result<()> {
+        let bad = |field: &str, want: &str, got: String| {
+            Err(moc_api::MocError::invalid(format!(
+                "teacher `{teacher}`: em.{field} = {got} must be {want}"
+            )))
+        };
+        if self.max_iter == 0 {
+            return bad("max_iter", "at least 1", self.max_iter.to_string());
+        }
+        if !(self.tol.is_finite() && self.tol > 0.0) {
+            return bad("tol", "positive", self.tol.to_string());
+        }
+        if !(self.reg_covar.is_finite() && self.reg_covar >= 0.0) {
+            return bad("reg_covar", "non-negative", self.reg_covar.to_string());
+        }
+        Ok(())
+    }
+}
+
 /// Model-selection criterion.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

@@ -78,6 +78,24 @@ impl GanTeacherSettings {
                 "teacher `{name}`: need r_min <= r_max and noise_level >= 0"
             )));
         }
+        let g = &self.gan;
+        if g.generator_hidden == 0 || g.discriminator_hidden == 0 {
+            return Err(MocError::invalid(format!(
+                "teacher `{name}`: gan.generator_hidden and gan.discriminator_hidden must be positive"
+            )));
+        }
+        if !(g.learning_rate.is_finite() && g.learning_rate > 0.0) {
+            return Err(MocError::invalid(format!(
+                "teacher `{name}`: gan.learning_rate = {} must be positive",
+                g.learning_rate
+            )));
+        }
+        if !(self.old_goal_distance.is_finite() && self.old_goal_distance >= 0.0) {
+            return Err(MocError::invalid(format!(
+                "teacher `{name}`: old_goal_distance = {} must be >= 0",
+                self.old_goal_distance
+            )));
+        }
         Ok(())
     }
 }
