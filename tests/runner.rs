@@ -909,3 +909,44 @@ fn a_sweep_killed_half_way_resumes_to_the_metrics_of_an_uninterrupted_one() {
         std::fs::read_to_string(whole.join("report.md")).unwrap()
     );
 }
+
+#[test]
+fn every_run_of_a_sweep_saves_moc_to_its_own_file() {
+    setup();
+    let tmp = tempfile::tempdir().unwrap();
+    let pre = tmp.path().join("pre");
+    let text = format!(
+        r#"
+name = "save"
+seeds = [0, 1]
+budget = 128
+n_envs = 2
+tasks = ["testkit/fake-env"]
+agent = {{ type = "testkit/fake-agent" }}
+
+[[methods]]
+name = "moc"
+curriculum = {{ type = "moc", outer_batch = 16, save_to = "{}/hyper.json" }}
+"#,
+        pre.display()
+    );
+    let path = write(tmp.path(), "m.toml", &text);
+    let s = sweep(&path, &tmp.path().join("out"), opts()).unwrap();
+    assert_eq!(s.done, 2, "{s:?}");
+    let mut files: Vec<String> = std::fs::read_dir(&pre)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    // Before, both seeds wrote (and raced on) one hyper.json.
+    assert_eq!(
+        files,
+        [
+            "hyper.testkit-fake-env__moc__s0.json",
+            "hyper.testkit-fake-env__moc__s1.json"
+        ]
+    );
+    let a = std::fs::read_to_string(pre.join(&files[0])).unwrap();
+    let b = std::fs::read_to_string(pre.join(&files[1])).unwrap();
+    assert_ne!(a, b, "each seed's own Hyper-RNN");
+}
