@@ -127,6 +127,9 @@ pub struct Manifest {
     pub reference: Option<String>,
     /// Methods.
     pub methods: Vec<Method>,
+    /// Extra `#SBATCH` lines for `moc slurm` (the `[slurm]` table); not part of the sweep.
+    #[serde(default)]
+    pub slurm: Vec<crate::slurm::Directive>,
 }
 
 /// One expanded run.
@@ -228,6 +231,8 @@ struct ManifestFile {
     agent: PluginTable,
     reference: Option<String>,
     methods: Vec<MethodFile>,
+    /// Extra `#SBATCH` lines for `moc slurm` (checked by `crate::slurm::parse_table`).
+    slurm: Option<Map<String, Value>>,
 }
 
 #[derive(Deserialize)]
@@ -623,6 +628,12 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
         methods.push(method);
     }
 
+    let slurm = match &raw.slurm {
+        Some(table) => {
+            crate::slurm::parse_table(table).map_err(|(path, message)| ctx.err(path, message))?
+        }
+        None => Vec::new(),
+    };
     let manifest = Manifest {
         name: raw.name,
         seeds,
@@ -636,6 +647,7 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
         agent,
         reference: None,
         methods,
+        slurm,
     };
     let expanded_names = manifest.method_names();
     if let Some(r) = &raw.reference
@@ -1055,6 +1067,14 @@ impl Manifest {
             })
             .collect();
         root.insert("methods".into(), methods.into());
+        if !self.slurm.is_empty() {
+            let table: Map<String, Value> = self
+                .slurm
+                .iter()
+                .map(|d| (d.option.clone(), d.toml_value()))
+                .collect();
+            root.insert("slurm".into(), table.into());
+        }
         toml::to_string(&Value::Object(root)).expect("manifest serialises to TOML")
     }
 }

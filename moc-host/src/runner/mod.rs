@@ -90,24 +90,7 @@ enum Outcome {
 /// already started.
 pub fn run_sweep(p: &Prepared, out: &Path, opts: &RunOptions) -> anyhow::Result<SweepSummary> {
     anyhow::ensure!(opts.jobs > 0, "--jobs 0: need at least one parallel run");
-    let sweep_json = serde_json::to_string_pretty(&p.expanded)?;
-    let sweep_path = out.join("sweep.json");
-    match std::fs::read_to_string(&sweep_path) {
-        Ok(old) => {
-            let old: manifest::Expanded = serde_json::from_str(&old)
-                .with_context(|| format!("{}: unreadable", sweep_path.display()))?;
-            if old != p.expanded {
-                anyhow::bail!(
-                    "{}: holds a different sweep than this manifest; pick another --out (or delete it)",
-                    out.display()
-                );
-            }
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-        Err(e) => {
-            return Err(e).with_context(|| format!("{}: cannot read", sweep_path.display()));
-        }
-    }
+    check_out_dir(p, out)?;
     let selected: Vec<&RunPlan> = p
         .expanded
         .runs
@@ -131,10 +114,7 @@ pub fn run_sweep(p: &Prepared, out: &Path, opts: &RunOptions) -> anyhow::Result<
             );
         }
     }
-    std::fs::create_dir_all(&runs_dir)
-        .with_context(|| format!("{}: cannot create", out.display()))?;
-    write_atomic(&out.join("manifest.toml"), p.manifest.to_toml().as_bytes())?;
-    write_atomic(&sweep_path, sweep_json.as_bytes())?;
+    init_out_dir(p, out)?;
 
     let multi = MultiProgress::new();
     let overall = multi.add(ProgressBar::new(selected.len() as u64));
@@ -169,6 +149,43 @@ pub fn run_sweep(p: &Prepared, out: &Path, opts: &RunOptions) -> anyhow::Result<
         }
     }
     Ok(summary)
+}
+
+/// Refuses an output directory whose `sweep.json` holds a different sweep (writes nothing).
+pub fn check_out_dir(p: &Prepared, out: &Path) -> anyhow::Result<()> {
+    let sweep_path = out.join("sweep.json");
+    match std::fs::read_to_string(&sweep_path) {
+        Ok(old) => {
+            let old: manifest::Expanded = serde_json::from_str(&old)
+                .with_context(|| format!("{}: unreadable", sweep_path.display()))?;
+            if old != p.expanded {
+                anyhow::bail!(
+                    "{}: holds a different sweep than this manifest; pick another --out (or delete it)",
+                    out.display()
+                );
+            }
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e).with_context(|| format!("{}: cannot read", sweep_path.display())),
+    }
+}
+
+/// Makes `out` the output directory of this sweep: refuses a directory holding a different
+/// sweep, creates `out/runs/` and writes `manifest.toml` and `sweep.json`.
+pub fn init_out_dir(p: &Prepared, out: &Path) -> anyhow::Result<()> {
+    check_out_dir(p, out)?;
+    std::fs::create_dir_all(out.join("runs"))
+        .with_context(|| format!("{}: cannot create", out.display()))?;
+    write_atomic(&out.join("manifest.toml"), p.manifest.to_toml().as_bytes())?;
+    let sweep_json = serde_json::to_string_pretty(&p.expanded)?;
+    write_atomic(&out.join("sweep.json"), sweep_json.as_bytes())
+}
+
+/// The `status.json` of run directory `dir`, if it has a readable one (`store::read_status`
+/// tells an unreadable one from a missing one).
+pub fn read_status(dir: &Path) -> Option<store::Status> {
+    store::read_status(dir).ok().flatten()
 }
 
 /// The text of a panic payload.
@@ -223,6 +240,18 @@ fn execute(plan: &RunPlan, spec: &EnvSpec, dir: &Path, bar: &ProgressBar) -> any
         serde_json::to_string_pretty(spec)?.as_bytes(),
     )?;
     let resume = store::read_checkpoint(dir)?;
+    if let Some(c) = &resume {
+        // Said in the log too (a Slurm task's log has no progress bars).
+        let line = format!(
+            "moc: {}: continuing from its checkpoint at {} env steps",
+            plan.id, c.checkpoint.env_steps
+        );
+        if bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            bar.println(line);
+        }
+    }
     store::write_status(dir, RunState::Running, None)?;
     let sampling = VisitSampling::for_run(plan.budget, plan.n_envs, spec.episode_length);
     let log = RunLog::open(dir, resume.as_ref().map(|c| &c.log), sampling)?;
