@@ -153,7 +153,11 @@ impl Trainer<'_> {
                 .step(action)
                 .with_context(|| format!("replaying step {len}"))?;
             if st.done() {
-                anyhow::bail!("the replayed episode ended at step {len}, before the checkpoint");
+                anyhow::bail!(
+                    "env `{}` is not deterministic: the replayed episode ended at step {len}, \
+                     before the checkpoint",
+                    self.env_spec.name
+                );
             }
             ret += st.reward;
             info = st.info;
