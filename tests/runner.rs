@@ -950,3 +950,30 @@ curriculum = {{ type = "moc", outer_batch = 16, save_to = "{}/hyper.json" }}
     let b = std::fs::read_to_string(pre.join(&files[1])).unwrap();
     assert_ne!(a, b, "each seed's own Hyper-RNN");
 }
+
+#[test]
+fn every_shipped_manifest_validates() {
+    setup();
+    moc_host::runner::prepare(
+        moc_host::runner::QUICKSTART_FILE,
+        moc_host::runner::QUICKSTART,
+        Path::new("."),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/manifests");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let path = e.unwrap().path();
+        if path.extension().is_some_and(|x| x == "toml") {
+            let text = std::fs::read_to_string(&path).unwrap();
+            let file = path.display().to_string();
+            // The claims file is not a sweep manifest.
+            if text.contains("[[claims]]") {
+                continue;
+            }
+            moc_host::runner::prepare(&file, &text, &dir).unwrap_or_else(|e| panic!("{e}"));
+            n += 1;
+        }
+    }
+    assert!(n >= 2, "{n} manifests");
+}
