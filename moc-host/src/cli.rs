@@ -1,4 +1,5 @@
-//! The `moc` command line: a thin layer over the host's library functions.
+//! The `moc` command line: a thin layer over the host's library functions, which take their
+//! own types (this module converts the arguments; nothing else imports it).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -174,7 +175,9 @@ pub struct RunArgs {
     /// Run only shard i of n (`i/n`, 0-based).
     #[arg(long)]
     pub shard: Option<String>,
-    /// Continue unfinished runs from their checkpoints and skip finished ones.
+    /// Continue this shard's runs that already have a directory in the output: finished ones
+    /// are skipped, unfinished and failed ones continue from their last checkpoint. Without it,
+    /// such a directory is an error.
     #[arg(long)]
     pub resume: bool,
     /// Do not write the report (a Slurm array task: `moc slurm` reports once after the array).
@@ -205,12 +208,16 @@ pub struct BenchArgs {
     pub steps: u64,
 }
 
+/// Exit status when some runs of a sweep failed (the report lists them); invalid input and I/O
+/// failures exit with 2.
+pub const EXIT_RUNS_FAILED: u8 = 1;
+
 /// Parses the arguments, runs the command, maps every error to one line and exit code 2.
 pub fn main() -> ExitCode {
     crate::link_builtin_plugins();
     let cli = Cli::parse();
     match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("moc: error: {}", one_line(&e));
             ExitCode::from(2)
@@ -230,16 +237,17 @@ fn one_line(e: &anyhow::Error) -> String {
     s.replace('\n', " ")
 }
 
-/// Runs a parsed command line.
-pub fn run(cli: Cli) -> anyhow::Result<()> {
+/// Runs a parsed command line; the exit code of a command that went through (`moc run`:
+/// [`EXIT_RUNS_FAILED`] when a run failed).
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     for path in &cli.plugins {
         moc_api::native::host::load_plugin(path)?;
     }
     match cli.command {
-        Command::Plugins { json } => print_plugins(json),
+        Command::Plugins { json } => print_plugins(json)?,
         Command::Env { command } => match command {
-            EnvCommand::Describe { name } => crate::envcmd::describe(&name),
-            EnvCommand::Bench { name, steps, seed } => crate::envcmd::bench(&name, steps, seed),
+            EnvCommand::Describe { name } => crate::envcmd::describe(&name)?,
+            EnvCommand::Bench { name, steps, seed } => crate::envcmd::bench(&name, steps, seed)?,
             EnvCommand::Trace {
                 name,
                 config,
@@ -254,14 +262,91 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
                 teacher.as_deref(),
                 teacher_seed,
-            ),
+            )?,
         },
-        Command::Train(args) => crate::train::cli_train(&args),
-        Command::Run(args) => crate::runner::cli_run(&args),
-        Command::Report(args) => crate::report::cli_report(&args),
-        Command::Bench(args) => crate::bench::cli_bench(&args),
-        Command::Slurm(args) => slurm_command(args, cli.plugins),
+        Command::Train(args) => train(args)?,
+        Command::Run(args) => return run_manifest(&args),
+        Command::Report(args) => {
+            crate::report::write_report(&args.dir, &args.merge)?;
+            eprintln!("moc: report: {}", args.dir.join("report.md").display());
+        }
+        Command::Bench(args) => crate::bench::cli_bench(&args.which, &args.env, args.steps)?,
+        Command::Slurm(args) => slurm_command(args, cli.plugins)?,
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `moc train`: the run, then a last line of JSON with `env_steps`, `wall_seconds`,
+/// `env_steps_per_second`, `mean_reward_last20`, `success_rate_last20` (over the last 20
+/// training episodes).
+fn train(args: TrainArgs) -> anyhow::Result<()> {
+    let summary = crate::train::command::run_train(&crate::train::command::TrainOptions {
+        env: args.env,
+        agent: args.agent,
+        curriculum: args.curriculum,
+        teacher: args.teacher,
+        steps: args.steps,
+        seed: args.seed,
+        set: args.set,
+        out: args.out,
+    })?;
+    let num = |x: f64| {
+        if x.is_finite() {
+            serde_json::json!(x)
+        } else {
+            serde_json::Value::Null
+        }
+    };
+    println!(
+        "{}",
+        serde_json::json!({
+            "env_steps": summary.env_steps,
+            "wall_seconds": num(summary.wall_seconds),
+            "env_steps_per_second": num(summary.env_steps_per_second),
+            "mean_reward_last20": num(summary.mean_reward_last20),
+            "success_rate_last20": num(summary.success_rate_last20),
+        })
+    );
+    Ok(())
+}
+
+/// `moc run`: validate, run, then write the report of the output directory.
+fn run_manifest(args: &RunArgs) -> anyhow::Result<ExitCode> {
+    let shard = args
+        .shard
+        .as_deref()
+        .map(crate::runner::parse_shard)
+        .transpose()?;
+    let result = crate::runner::run_manifest(&crate::runner::RunRequest {
+        manifest: args.manifest.clone(),
+        out: args.out.clone(),
+        jobs: args.jobs,
+        shard,
+        resume: args.resume,
+        no_report: args.no_report,
+    })?;
+    let summary = result.summary;
+    let report = match result.report {
+        Some(path) => path.display().to_string(),
+        None => "not written (--no-report)".to_string(),
+    };
+    eprintln!(
+        "moc: {} run(s) done, {} skipped (finished before), {} failed; report: {report}",
+        summary.done,
+        summary.skipped,
+        summary.failed.len(),
+    );
+    if summary.failed.is_empty() {
+        return Ok(ExitCode::SUCCESS);
+    }
+    eprintln!(
+        "moc: error: {} run(s) failed (listed in the report; `--resume` retries them):",
+        summary.failed.len()
+    );
+    for (id, why) in &summary.failed {
+        eprintln!("moc:   {id}: {why}");
+    }
+    Ok(ExitCode::from(EXIT_RUNS_FAILED))
 }
 
 fn slurm_command(args: SlurmArgs, plugins: Vec<PathBuf>) -> anyhow::Result<()> {

@@ -62,8 +62,11 @@ def test_run_is_moc_run(tmp_path):
     for run_id in runs:
         py_rows = rows(tmp_path / "py" / "runs" / run_id / "metrics.csv")
         assert py_rows and py_rows == rows(tmp_path / "cli" / "runs" / run_id / "metrics.csv")
-    # A second call finds every run finished.
-    again = moc.run(manifest, out=tmp_path / "py", jobs=1)
+    # A second call is refused without resume (as the CLI), and with it finds every run
+    # finished.
+    with pytest.raises(RuntimeError, match="--resume"):
+        moc.run(manifest, out=tmp_path / "py", jobs=1)
+    again = moc.run(manifest, out=tmp_path / "py", jobs=1, resume=True)
     assert (again.done, again.skipped) == (0, 4)
 
 
