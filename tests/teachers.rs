@@ -296,3 +296,184 @@ fn goal_gan_full_defaults_generate_goals_of_intermediate_difficulty() {
         "goal-gan share {share} (uniform {uniform})"
     );
 }
+
+// ------------------------------------------------------------------------------------------
+// Point-maze toy: a synthetic student whose competence frontier grows where it practises
+// ------------------------------------------------------------------------------------------
+
+/// Geodesic distance from the maze's default start over free space (Dijkstra on a 0.05 grid).
+struct MazeDistance {
+    step: f32,
+    n: usize,
+    dist: Vec<f32>,
+}
+
+impl MazeDistance {
+    fn new(maze: &moc_envs::point_maze::PointMaze) -> Self {
+        let step = 0.05f32;
+        let n = (moc_envs::point_maze::SIZE / step).round() as usize + 1;
+        let free = |i: usize, j: usize| maze.is_free([i as f32 * step, j as f32 * step]);
+        let mut dist = vec![f32::INFINITY; n * n];
+        let start = moc_envs::point_maze::DEFAULT_START;
+        let s = (
+            (start[0] / step).round() as usize,
+            (start[1] / step).round() as usize,
+        );
+        dist[s.0 * n + s.1] = 0.0;
+        let mut heap = std::collections::BinaryHeap::new();
+        heap.push((std::cmp::Reverse(0u64), s.0, s.1));
+        while let Some((std::cmp::Reverse(dk), i, j)) = heap.pop() {
+            let d = dk as f32 / 1e6;
+            if d > dist[i * n + j] {
+                continue;
+            }
+            for (di, dj) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)] {
+                let (a, b) = (i as i64 + di, j as i64 + dj);
+                if a < 0 || b < 0 || a >= n as i64 || b >= n as i64 {
+                    continue;
+                }
+                let (a, b) = (a as usize, b as usize);
+                if !free(a, b) || (di != 0 && dj != 0 && !(free(a, j) && free(i, b))) {
+                    continue;
+                }
+                let nd = d + step * ((di * di + dj * dj) as f32).sqrt();
+                if nd < dist[a * n + b] {
+                    dist[a * n + b] = nd;
+                    heap.push((std::cmp::Reverse((nd * 1e6) as u64), a, b));
+                }
+            }
+        }
+        Self { step, n, dist }
+    }
+
+    fn at(&self, g: &[f32]) -> f32 {
+        let i = ((g[0] / self.step).round() as usize).min(self.n - 1);
+        let j = ((g[1] / self.step).round() as usize).min(self.n - 1);
+        self.dist[i * self.n + j]
+    }
+}
+
+/// What one toy run measured.
+#[derive(Debug, Default, Clone, Copy)]
+struct ToyRun {
+    /// Competence radius (geodesic) at the end.
+    radius: f64,
+    /// Share of proposals the maze rejected (inside the bar).
+    rejected: f64,
+    /// Share of episodes whose goal had success probability in [0.25, 0.75].
+    band: f64,
+    /// Whether every proposal was rejected.
+    all_rejected: bool,
+}
+
+/// `episodes` goal episodes in the U-maze: success probability `sigmoid((R - d(g)) / 0.15)`,
+/// `d` the geodesic distance from the start, `R` the competence radius (0.6 at first), which
+/// grows by 0.003 after every episode whose success probability lies in [0.1, 0.9] (practice at
+/// the frontier). A goal inside the bar is rejected (`task_rejected`) and the teacher asked
+/// again, up to 8 times, then the episode runs on a uniform free goal, as the trainer does.
+fn maze_toy(spec: &serde_json::Value, seed: u64, episodes: usize) -> ToyRun {
+    use moc_envs::point_maze::{PointMaze, PointMazeConfig};
+    let maze = PointMaze::new(PointMazeConfig::default()).unwrap();
+    let geo = MazeDistance::new(&maze);
+    let env_spec = moc_api::Environment::spec(&maze).clone();
+    let feasible_task =
+        moc_api::Environment::sample_task(&maze, &mut ChaCha8Rng::seed_from_u64(seed ^ 77));
+    let mut teacher = config(spec.clone())
+        .build(&TeacherInit {
+            env: env_spec,
+            seed,
+            feasible_task,
+        })
+        .expect("teacher builds");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 99);
+    let (mut radius, mut proposals, mut rejected, mut band) = (0.6f64, 0usize, 0usize, 0usize);
+    for _ in 0..episodes {
+        let mut task = None;
+        for _ in 0..8 {
+            let t = teacher.propose();
+            proposals += 1;
+            let g = t.goal.clone().expect("goal teacher");
+            if maze.is_free([g[0], g[1]]) {
+                task = Some(t);
+                break;
+            }
+            rejected += 1;
+            teacher.task_rejected(&t);
+        }
+        let task = task.unwrap_or_else(|| {
+            TaskSpec::with_goal(
+                moc_api::Environment::sample_task(&maze, &mut rng)
+                    .goal
+                    .unwrap(),
+            )
+        });
+        let d = geo.at(task.goal.as_ref().unwrap()) as f64;
+        let p = 1.0 / (1.0 + (-(radius - d) / 0.15).exp());
+        let success = rng.random::<f64>() < p;
+        if (0.1..=0.9).contains(&p) {
+            radius += 0.003;
+        }
+        if (0.25..=0.75).contains(&p) {
+            band += 1;
+        }
+        let r = f32::from(u8::from(success));
+        teacher.observe(
+            &task,
+            &EpisodeOutcome {
+                episode_return: r,
+                fractional_success: r,
+                success,
+                length: 20,
+                ..Default::default()
+            },
+        );
+    }
+    ToyRun {
+        radius,
+        rejected: rejected as f64 / proposals as f64,
+        band: band as f64 / episodes as f64,
+        all_rejected: rejected == proposals,
+    }
+}
+
+/// The toy for several teachers and seeds; prints one line per teacher.
+#[test]
+#[ignore = "measurement for docs/teachers.md: several minutes; run with --ignored --nocapture"]
+fn point_maze_toy_measurements() {
+    let episodes = 3000;
+    let seeds: Vec<u64> = (0..5).collect();
+    let specs = [
+        json!({"type": "random"}),
+        json!({"type": "alp-gmm"}),
+        json!({"type": "riac"}),
+        json!({"type": "covar-gmm"}),
+        json!({"type": "adr"}),
+        json!({"type": "plr"}),
+        json!({"type": "goal-gan"}),
+    ];
+    for spec in &specs {
+        let start = std::time::Instant::now();
+        let runs: Vec<ToyRun> = seeds.iter().map(|s| maze_toy(spec, *s, episodes)).collect();
+        let mean = |f: fn(&ToyRun) -> f64| runs.iter().map(f).sum::<f64>() / runs.len() as f64;
+        println!(
+            "{spec}: radius {:.2} (per seed {:?}), rejected {:.1}%, in band {:.1}%, all-rejected seeds {}/{}; {:.0} s",
+            mean(|r| r.radius),
+            runs.iter().map(|r| (r.radius * 100.0).round() / 100.0).collect::<Vec<_>>(),
+            100.0 * mean(|r| r.rejected),
+            100.0 * mean(|r| r.band),
+            runs.iter().filter(|r| r.all_rejected).count(),
+            runs.len(),
+            start.elapsed().as_secs_f64()
+        );
+    }
+}
+
+/// ADR's start point over 50 seeds: how many runs have every one of 200 proposals rejected.
+#[test]
+#[ignore = "measurement for docs/teachers.md; run with --ignored --nocapture"]
+fn adr_start_point_measurement() {
+    let stuck = (0..50)
+        .filter(|s| maze_toy(&json!({"type": "adr"}), *s, 200).all_rejected)
+        .count();
+    println!("adr: {stuck}/50 seeds with every proposal rejected in the U-maze");
+}

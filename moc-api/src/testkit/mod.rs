@@ -1,7 +1,11 @@
 //! Test kit for testing modules in isolation, without the simulator: a deterministic fake
-//! environment with a settable task space, a fake agent, and a recording teacher.
+//! environment with a settable task space, a fake agent, and a recording teacher; the
+//! contract checker of teachers is in [`teacher`].
 
 use std::sync::{Arc, Mutex};
+
+pub mod teacher;
+pub use teacher::{TeacherCheck, TeacherOp, check_teacher, check_teacher_ops};
 
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,20 +1,30 @@
 //! The least-squares GAN of GoalGAN (Florensa et al. 2018) in burn, shared by `goal-gan` and
-//! `initial-gan`.
+//! `initial-gan`, after TeachMyAgent's `teachers/utils/gan/gan.py` (rllab-curriculum's FCGAN).
 //!
 //! Generator: noise `z ~ N(0, I)` of the task dimension -> 256 -> 256 (ReLU) -> task in
-//! `[-1, 1]^d` (tanh). Discriminator: task -> 128 -> 128 (leaky ReLU 0.2) -> score.
-//! Losses (LSGAN with a = -1, b = 1, c = 0): D minimises
-//! `y (D(x) - 1)^2 + (1 - y)(D(x) + 1)^2 + (D(G(z)) + 1)^2`, G minimises `D(G(z))^2`, where
-//! `y = 1` marks goals of intermediate difficulty. RMSProp (burn's, with TensorFlow's decay 0.9
-//! and no momentum, as the reference code used `tf.train.RMSPropOptimizer`), one D and one G
-//! step per iteration on batches drawn with replacement. Every parameter and every noise draw
-//! comes from the teacher's seeded RNG.
+//! `[-1, 1]^d` (tanh). Discriminator: task -> 128 -> 128 (leaky ReLU 0.2) -> score. Weights
+//! Glorot-uniform, biases zero (TensorFlow's `xavier_initializer` and `dense` defaults).
+//!
+//! One iteration (`FCGAN.train` with one D and one G step): a real batch `x` with labels `y`
+//! (`y = 1` marks a goal of intermediate difficulty) taken in order from the goal list, cycling
+//! (`batch_feed_array`), and a generated batch `G(z)` labelled 0. D minimises the mean over the
+//! stacked real and generated rows of `(2 y - 1 - D(x))^2`; then G minimises
+//! `mean (D(G(z)) - 1)^2` on the same `z` (`gan_type = "lsgan"`: the reference's generator loss;
+//! the LSGAN paper's `D(G(z))^2` variant is not used).
+//!
+//! Optimiser: TensorFlow 1's `RMSPropOptimizer(0.001)` written out ([`TfRmsProp`]): decay 0.9,
+//! no momentum, epsilon 1e-10 inside the square root, and the mean-square slot initialised to
+//! ones (burn's RMSProp starts it at zero, which makes the first steps ~3x the learning rate).
+//! Every parameter and every noise draw comes from the teacher's seeded RNG.
 
 use burn::module::{Module, Param, ParamId};
 use burn::nn::Linear;
-use burn::optim::{GradientsParams, ModuleOptimizer, RmsPropConfig};
+use burn::optim::{
+    GradientsParams, LearningRate, ModuleOptimizer, Optimizer, RecordState, StateSink,
+    StateSource,
+};
 use burn::tensor::activation::{leaky_relu, relu, tanh};
-use moc_api::backend::{Device, Tensor, device, seeded_linear, tensor2, to_vec};
+use moc_api::backend::{Device, Tensor, device, seeded_linear_with_bound, tensor2, to_vec};
 use moc_api::{MocError, Result};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -78,6 +88,25 @@ impl Default for GanShape {
     }
 }
 
+/// LSGAN discriminator loss of `FCGAN` (`gan_type = "lsgan"`): the mean over the stacked real
+/// and generated rows of `(2 y - 1 - D(x))^2`, generated rows labelled `y = 0`.
+pub fn discriminator_loss(real: Tensor<2>, labels: Tensor<2>, fake: Tensor<2>) -> Tensor<1> {
+    let rows = (real.dims()[0] + fake.dims()[0]) as f32;
+    let real_err = labels
+        .mul_scalar(2.0)
+        .sub_scalar(1.0)
+        .sub(real)
+        .powi_scalar(2)
+        .sum();
+    let fake_err = fake.add_scalar(1.0).powi_scalar(2).sum();
+    (real_err + fake_err).div_scalar(rows)
+}
+
+/// LSGAN generator loss of `FCGAN`: `mean (D(G(z)) - 1)^2`.
+pub fn generator_loss(fake: Tensor<2>) -> Tensor<1> {
+    fake.sub_scalar(1.0).powi_scalar(2).mean()
+}
+
 /// A GAN over `[-1, 1]^dim`.
 pub struct Gan {
     dim: usize,
@@ -89,11 +118,72 @@ pub struct Gan {
     opt_d: ModuleOptimizer,
 }
 
+/// TensorFlow 1's `tf.train.RMSPropOptimizer` without momentum:
+/// `ms <- decay ms + (1 - decay) g^2` (with `ms` initially 1), `theta <- theta - lr g / sqrt(ms + eps)`.
+#[derive(Clone, Debug)]
+pub struct TfRmsProp {
+    decay: f32,
+    epsilon: f32,
+}
+
+impl Default for TfRmsProp {
+    fn default() -> Self {
+        Self {
+            decay: 0.9,
+            epsilon: 1e-10,
+        }
+    }
+}
+
+/// The mean-square slot of one parameter.
+#[derive(Clone)]
+pub struct TfRmsPropState<const D: usize> {
+    ms: Tensor<D>,
+}
+
+impl<const D: usize> RecordState for TfRmsPropState<D> {
+    fn state_flatten(&self, prefix: &str, out: &mut StateSink) {
+        out.push_tensor(prefix, "ms", self.ms.clone().into_data());
+    }
+
+    fn state_unflatten(prefix: &str, src: &mut StateSource, device: &Device) -> Option<Self> {
+        let ms = Tensor::<D>::from_data(src.take_tensor(prefix, "ms")?, device);
+        Some(Self { ms })
+    }
+}
+
+impl Optimizer for TfRmsProp {
+    type State<const D: usize> = TfRmsPropState<D>;
+
+    fn step<const D: usize>(
+        &self,
+        lr: LearningRate,
+        tensor: Tensor<D>,
+        grad: Tensor<D>,
+        state: Option<Self::State<D>>,
+    ) -> (Tensor<D>, Option<Self::State<D>>) {
+        let ms = state.map_or_else(|| grad.ones_like(), |s| s.ms);
+        let ms = ms.mul_scalar(self.decay) + grad.clone().square().mul_scalar(1.0 - self.decay);
+        let delta = grad.div(ms.clone().add_scalar(self.epsilon).sqrt()).mul_scalar(lr);
+        (tensor - delta, Some(TfRmsPropState { ms }))
+    }
+
+    fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
+        TfRmsPropState {
+            ms: state.ms.to_device(device),
+        }
+    }
+}
+
 fn rmsprop() -> ModuleOptimizer {
-    RmsPropConfig::new()
-        .with_alpha(0.9)
-        .with_momentum(0.0)
-        .init()
+    ModuleOptimizer::from(TfRmsProp::default())
+}
+
+/// A layer initialised as TensorFlow's `dense` with `xavier_initializer`: weights uniform in
+/// `+-sqrt(6 / (d_in + d_out))`, biases zero.
+fn glorot_linear(rng: &mut impl Rng, d_in: usize, d_out: usize, device: &Device) -> Linear {
+    let bound = (6.0 / (d_in + d_out) as f32).sqrt();
+    seeded_linear_with_bound(rng, d_in, d_out, bound, 0.0, device)
 }
 
 /// One linear layer as plain data, parameter ids included (the optimiser state is keyed by them).
@@ -155,14 +245,14 @@ impl Gan {
         let device = device();
         let (gh, dh) = (shape.generator_hidden, shape.discriminator_hidden);
         let generator = Generator {
-            l1: seeded_linear(rng, dim, gh, &device),
-            l2: seeded_linear(rng, gh, gh, &device),
-            l3: seeded_linear(rng, gh, dim, &device),
+            l1: glorot_linear(rng, dim, gh, &device),
+            l2: glorot_linear(rng, gh, gh, &device),
+            l3: glorot_linear(rng, gh, dim, &device),
         };
         let discriminator = Discriminator {
-            l1: seeded_linear(rng, dim, dh, &device),
-            l2: seeded_linear(rng, dh, dh, &device),
-            l3: seeded_linear(rng, dh, 1, &device),
+            l1: glorot_linear(rng, dim, dh, &device),
+            l2: glorot_linear(rng, dh, dh, &device),
+            l3: glorot_linear(rng, dh, 1, &device),
         };
         Self {
             dim,
@@ -205,39 +295,39 @@ impl Gan {
             self.dim,
             self.shape.learning_rate,
         );
+        let n = goals.len();
+        // `batch_feed_array`: the whole list when it fits a batch, else consecutive windows of
+        // `b` goals, wrapping around.
+        let real = b.min(n);
+        let mut start = 0usize;
         let mut losses = (0.0, 0.0);
         for _ in 0..iterations {
-            let mut x = Vec::with_capacity(b * d);
-            let mut y = Vec::with_capacity(b);
-            for _ in 0..b {
-                let i = rng.random_range(0..goals.len());
+            let mut x = Vec::with_capacity(real * d);
+            let mut y = Vec::with_capacity(real);
+            for k in 0..real {
+                let i = (start + k) % n;
                 x.extend_from_slice(&goals[i]);
                 y.push(f32::from(u8::from(labels[i])));
             }
-            let x = tensor2(x, b, d, &self.device);
-            let y = tensor2(y, b, 1, &self.device);
+            if n > b {
+                start = (start + b) % n;
+            }
+            let x = tensor2(x, real, d, &self.device);
+            let y = tensor2(y, real, 1, &self.device);
+            let z = self.noise(b, rng);
 
-            // Discriminator step.
-            let fake = self.generator.forward(self.noise(b, rng)).detach();
-            let real = self.discriminator.forward(x);
-            let pos = real.clone().sub_scalar(1.0).powi_scalar(2);
-            let neg = real.add_scalar(1.0).powi_scalar(2);
-            let one_minus_y = y.clone().neg().add_scalar(1.0);
-            let d_fake = self
-                .discriminator
-                .forward(fake)
-                .add_scalar(1.0)
-                .powi_scalar(2);
-            let d_loss = (y * pos + one_minus_y * neg).mean() + d_fake.mean();
+            let fake = self.generator.forward(z.clone()).detach();
+            let d_loss = discriminator_loss(
+                self.discriminator.forward(x),
+                y,
+                self.discriminator.forward(fake),
+            );
             let grads = GradientsParams::from_grads(d_loss.backward(), &self.discriminator);
             let disc = self.discriminator.clone();
             self.discriminator = self.opt_d.step(lr, disc, grads);
 
-            // Generator step.
-            let g_out = self
-                .discriminator
-                .forward(self.generator.forward(self.noise(b, rng)));
-            let g_loss = g_out.powi_scalar(2).mean();
+            // Generator, on the same noise.
+            let g_loss = generator_loss(self.discriminator.forward(self.generator.forward(z)));
             let grads = GradientsParams::from_grads(g_loss.backward(), &self.generator);
             let gen_ = self.generator.clone();
             self.generator = self.opt_g.step(lr, gen_, grads);
@@ -294,5 +384,47 @@ impl Gan {
         self.generator = generator;
         self.discriminator = discriminator;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn col(v: &[f32]) -> Tensor<2> {
+        tensor2(v.to_vec(), v.len(), 1, &device())
+    }
+
+    /// The reference's losses, by hand: D on real scores (0.5, 0.5) with labels (1, 0) and a
+    /// generated score 0 gives (0.25 + 2.25 + 1) / 3; G on a generated score 0.2 gives 0.64
+    /// (the LSGAN-paper variant `D(G(z))^2` would give 0.04).
+    #[test]
+    fn losses_are_the_reference_lsgan_losses() {
+        let d = discriminator_loss(col(&[0.5, 0.5]), col(&[1.0, 0.0]), col(&[0.0]));
+        assert!((to_vec(d)[0] - 3.5 / 3.0).abs() < 1e-6);
+        let g = generator_loss(col(&[0.2]));
+        assert!((to_vec(g)[0] - 0.64).abs() < 1e-6);
+    }
+
+    /// One step from a fresh state with gradient 2: TensorFlow's slot starts at 1, so
+    /// `ms = 0.9 + 0.1 * 4 = 1.3` and the step is `lr * 2 / sqrt(1.3)` (a zero-initialised slot
+    /// would give `lr * 2 / sqrt(0.4)`, 1.8 times larger).
+    #[test]
+    fn rmsprop_is_tensorflow_1s() {
+        let dev = device();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let layer = glorot_linear(&mut rng, 1, 1, &dev);
+        let w0 = to_vec(layer.weight.val())[0];
+        let x = tensor2(vec![2.0], 1, 1, &dev);
+        let grads = GradientsParams::from_grads(layer.forward(x).sum().backward(), &layer);
+        let mut opt = rmsprop();
+        let stepped = opt.step(1e-3, layer, grads);
+        let w1 = to_vec(stepped.weight.val())[0];
+        let expected = 1e-3 * 2.0 / 1.3f32.sqrt();
+        assert!(((w0 - w1) - expected).abs() < 1e-7, "{} vs {expected}", w0 - w1);
+        // Biases start at zero (TensorFlow's dense default).
+        let b = to_vec(stepped.bias.unwrap().val())[0];
+        assert!((b + 1e-3).abs() < 1e-7, "bias {b}");
     }
 }

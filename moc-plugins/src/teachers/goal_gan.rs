@@ -1,12 +1,30 @@
-//! `goal-gan` (Florensa et al. 2018) and `initial-gan` (the same GAN over start states, as in
-//! Florensa et al. 2017's reverse curriculum), after TeachMyAgent's GoalGAN.
+//! `goal-gan` (Florensa et al. 2018) and `initial-gan`, after TeachMyAgent's
+//! `teachers/algos/goal_gan.py` (itself taken from SPDL) and `utils/gan/generator.py`.
 //!
-//! Each proposed goal is handed out `n_rollouts` times; its success rate over those attempts
-//! labels it positive when it lies in `[r_min, r_max]` (a goal of intermediate difficulty).
-//! Every `update_size` labelled goals the LSGAN ([`super::gan`]) trains `n_iterations` rounds.
-//! Positive goals enter a buffer of old goals (skipping near-duplicates) that is replayed with
-//! probability `p_old`; generated goals get Gaussian noise of std `noise_level` times the box
-//! width. Until the first GAN update goals are uniform over the box.
+//! A generated goal is handed out `n_rollouts` times; its success rate over those attempts
+//! labels it positive when it lies in `[r_min, r_max]` (a goal of intermediate difficulty,
+//! GOID), and a goal with a rate above `r_max` joins the buffer of old (mastered) goals unless
+//! it lies within `old_goal_distance` times the box diagonal of a buffered one
+//! (`StateCollection`). Every `update_size` labelled goals the LSGAN ([`super::gan`]) trains
+//! `n_iterations` rounds, unless none of them is positive (the reference skips that update).
+//! A proposal is, with probability `p_old` once the buffer is not empty, an old goal with
+//! Gaussian noise of std `noise_level` times the box range, handed out once and never labelled
+//! (`success_buffer.sample(replay_noise)`); otherwise a generated goal, with the same noise.
+//!
+//! Deviations from the reference, all documented in `docs/teachers.md`:
+//! - until the first GAN training, generated goals are uniform over the box (the reference
+//!   samples its untrained generator, or one pretrained on expert samples; Florensa et al.'s code
+//!   pretrains it to uniform with `pretrain_uniform`);
+//! - the generator's tanh range `[-1, 1]^d` is the task box (the reference normalises goals by
+//!   the full range around the centre, so they train in `[-0.5, 0.5]^d` and half the tanh range
+//!   falls outside the box and is clipped);
+//! - a task the env rejects counts as a failed attempt of its goal, whose remaining queued
+//!   copies are dropped: it is labelled (negative: an infeasible goal is no GOID, as an
+//!   unreachable goal of Florensa et al.'s maze is) and never handed out again.
+//!
+//! `initial-gan` is the same teacher over start states: there is no published InitialGAN; it is
+//! GoalGAN's algorithm applied to the initial-state box, the reverse-curriculum idea of
+//! Florensa et al. 2017, whose success band was `[0.1, 0.9]` (set `r_min = 0.1, r_max = 0.9`).
 
 use std::collections::VecDeque;
 
@@ -23,7 +41,8 @@ use super::gan::{Gan, GanShape, GanState};
 use super::{bounded_space, check_unit, std_normal};
 
 /// The settings both GAN teachers share (the fields of their configs); defaults are
-/// TeachMyAgent's GoalGAN.
+/// TeachMyAgent's (`run_utils/teacher_args_handler.py` and the `GoalGAN` constructor; its tuned
+/// benchmark runs used `noise_level 0.1, p_old 0.1` and a pretrained GAN instead).
 #[derive(Clone, Debug, PartialEq)]
 pub struct GanTeacherSettings {
     /// Labelled goals between GAN updates (100).
@@ -38,10 +57,11 @@ pub struct GanTeacherSettings {
     pub p_old: f64,
     /// GAN training iterations per update, one D and one G step each (250).
     pub n_iterations: usize,
-    /// Std of the noise added to generated goals, as a fraction of the box width (0.1).
+    /// Std of the noise added to generated and replayed goals, as a fraction of the box range
+    /// of each dimension (`state_noise_level`, 0.01).
     pub noise_level: f64,
-    /// A positive goal joins the old-goal buffer only if it is farther than this from every
-    /// buffered goal, in `[-1, 1]^d` units (0.01).
+    /// A mastered goal joins the old-goal buffer only if it is farther than this fraction of the
+    /// box diagonal from every buffered goal (`success_distance_threshold`, 0.01).
     pub old_goal_distance: f64,
     /// Network and optimiser shape (G 256x256, D 128x128, RMSProp 1e-3, batch 64).
     pub gan: GanShape,
@@ -56,7 +76,7 @@ impl Default for GanTeacherSettings {
             r_max: 0.75,
             p_old: 0.2,
             n_iterations: 250,
-            noise_level: 0.1,
+            noise_level: 0.01,
             old_goal_distance: 0.01,
             gan: GanShape::default(),
         }
@@ -73,9 +93,14 @@ impl GanTeacherSettings {
         check_unit(name, "r_min", self.r_min)?;
         check_unit(name, "r_max", self.r_max)?;
         check_unit(name, "p_old", self.p_old)?;
-        if self.r_min > self.r_max || self.noise_level < 0.0 {
+        if self.r_min > self.r_max
+            || !(self.noise_level >= 0.0 && self.noise_level.is_finite())
+            || !(self.old_goal_distance >= 0.0 && self.old_goal_distance.is_finite())
+        {
             return Err(MocError::invalid(format!(
-                "teacher `{name}`: need r_min <= r_max and noise_level >= 0"
+                "teacher `{name}`: need r_min <= r_max, noise_level >= 0 and \
+                 old_goal_distance >= 0, got {}, {}, {} and {}",
+                self.r_min, self.r_max, self.noise_level, self.old_goal_distance
             )));
         }
         Ok(())
@@ -146,7 +171,7 @@ macro_rules! gan_config {
         #[typetag::serde(name = $name)]
         impl TeacherConfig for $config {
             fn build(&self, init: &TeacherInit) -> Result<Box<dyn Teacher>> {
-        let (env, seed) = (&init.env, init.seed);
+                let (env, seed) = (&init.env, init.seed);
                 let settings = self.settings();
                 settings.validate($name)?;
                 let space = bounded_space(self.target.space(env)?, $name)?;
@@ -167,7 +192,9 @@ gan_config!(
 );
 
 gan_config!(
-    /// Config of `initial-gan` (target: the initial state by default).
+    /// Config of `initial-gan` (target: the initial state by default): GoalGAN over start
+    /// states, no published reference; Florensa et al. 2017's reverse-curriculum band is
+    /// `r_min = 0.1, r_max = 0.9`.
     InitialGanConfig,
     "initial-gan",
     TaskTarget::InitialState,
@@ -178,16 +205,19 @@ gan_config!(
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct State {
     rng: ChaCha8Rng,
-    /// GAN updates done so far.
+    /// GAN trainings done so far.
     updates: usize,
-    /// Proposals still to hand out (each goal `n_rollouts` times).
+    /// Labelled batches skipped because none of their goals was positive.
+    #[serde(default)]
+    skipped: usize,
+    /// Copies of generated goals still to hand out (each goal `n_rollouts` times in all).
     queue: VecDeque<Vec<f32>>,
-    /// Goals handed out whose attempts are not all back: (goal, success of each attempt).
+    /// Generated goals whose attempts are not all back: (goal, success of each attempt).
     pending: VecDeque<(Vec<f32>, Vec<f32>)>,
     /// Goals labelled since the last update, in `[-1, 1]^d`, with their labels.
     goals: Vec<Vec<f32>>,
     labels: Vec<bool>,
-    /// Old positive goals (box coordinates).
+    /// Old mastered goals (success rate above `r_max`), box coordinates.
     old: Vec<Vec<f32>>,
 }
 
@@ -219,6 +249,7 @@ impl GanTeacher {
             state: State {
                 rng,
                 updates: 0,
+                skipped: 0,
                 queue: VecDeque::new(),
                 pending: VecDeque::new(),
                 goals: vec![],
@@ -228,22 +259,25 @@ impl GanTeacher {
         }
     }
 
-    /// GAN updates done so far.
+    /// GAN trainings done so far.
     pub fn updates(&self) -> usize {
         self.state.updates
     }
 
-    fn new_goal(&mut self) -> Vec<f32> {
+    /// Labelled batches whose GAN update was skipped (no positive goal).
+    pub fn skipped_updates(&self) -> usize {
+        self.state.skipped
+    }
+
+    /// The buffer of old mastered goals.
+    pub fn old_goals(&self) -> &[Vec<f32>] {
+        &self.state.old
+    }
+
+    /// `x` plus Gaussian noise of std `noise_level` times the box range per dimension, clipped
+    /// to the box (`StateGAN._add_noise_to_states`, `StateCollection.sample(replay_noise)`).
+    fn with_noise(&mut self, x: &[f32]) -> Vec<f32> {
         let rng = &mut self.state.rng;
-        if self.state.updates == 0 {
-            return self.space.sample(rng);
-        }
-        if !self.state.old.is_empty() && rng.random::<f64>() < self.settings.p_old {
-            let i = rng.random_range(0..self.state.old.len());
-            return self.state.old[i].clone();
-        }
-        let u = self.gan.sample(1, rng).remove(0);
-        let x = self.space.from_unit(&u);
         let noisy: Vec<f32> = x
             .iter()
             .zip(self.space.low.iter().zip(&self.space.high))
@@ -254,57 +288,64 @@ impl GanTeacher {
         self.space.clip(&noisy)
     }
 
+    /// A goal from the generator (uniform before the first GAN training), with noise.
+    fn generated_goal(&mut self) -> Vec<f32> {
+        if self.state.updates == 0 {
+            return self.space.sample(&mut self.state.rng);
+        }
+        let u = self.gan.sample(1, &mut self.state.rng).remove(0);
+        let x = self.space.from_unit(&u);
+        self.with_noise(&x)
+    }
+
+    /// Labels `goal` from the success of its attempts; every `update_size` labels, trains the GAN
+    /// if one of them is positive.
     fn label(&mut self, goal: Vec<f32>, successes: &[f32]) {
         let rate = successes.iter().map(|s| *s as f64).sum::<f64>() / successes.len() as f64;
         let positive = (self.settings.r_min..=self.settings.r_max).contains(&rate);
-        let u = self.space.to_unit(&goal);
-        if positive {
+        if rate > self.settings.r_max {
+            let diagonal = self
+                .space
+                .low
+                .iter()
+                .zip(&self.space.high)
+                .map(|(l, h)| ((h - l) as f64).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let threshold = self.settings.old_goal_distance * diagonal;
             let far = self.state.old.iter().all(|o| {
-                let ou = self.space.to_unit(o);
-                let d2: f32 = ou.iter().zip(&u).map(|(a, b)| (a - b) * (a - b)).sum();
-                (d2 as f64).sqrt() > self.settings.old_goal_distance
+                let d2: f64 = o
+                    .iter()
+                    .zip(&goal)
+                    .map(|(a, b)| ((a - b) as f64).powi(2))
+                    .sum();
+                d2.sqrt() > threshold
             });
             if far {
-                self.state.old.push(goal);
+                self.state.old.push(goal.clone());
             }
         }
-        self.state.goals.push(u);
+        self.state.goals.push(self.space.to_unit(&goal));
         self.state.labels.push(positive);
         if self.state.goals.len() >= self.settings.update_size {
             let goals = std::mem::take(&mut self.state.goals);
             let labels = std::mem::take(&mut self.state.labels);
-            self.gan.train(
-                &goals,
-                &labels,
-                self.settings.n_iterations,
-                &mut self.state.rng,
-            );
-            self.state.updates += 1;
-        }
-    }
-}
-
-impl Teacher for GanTeacher {
-    fn propose(&mut self) -> TaskSpec {
-        if self.state.queue.is_empty() {
-            let goal = self.new_goal();
-            for _ in 0..self.settings.n_rollouts {
-                self.state.queue.push_back(goal.clone());
-            }
-            self.state.pending.push_back((goal, vec![]));
-            // Attempts that never come back must not grow the state without bound.
-            while self.state.pending.len() > 10 * self.settings.update_size.max(100) {
-                self.state.pending.pop_front();
+            if labels.iter().any(|l| *l) {
+                self.gan.train(
+                    &goals,
+                    &labels,
+                    self.settings.n_iterations,
+                    &mut self.state.rng,
+                );
+                self.state.updates += 1;
+            } else {
+                self.state.skipped += 1;
             }
         }
-        let x = self.state.queue.pop_front().expect("queue refilled above");
-        self.target.task(x)
     }
 
-    fn observe(&mut self, task: &TaskSpec, outcome: &EpisodeOutcome) {
-        let Some(x) = self.target.get(task) else {
-            return;
-        };
+    /// Records one attempt of a pending generated goal equal to `x`; labels it when complete.
+    fn record_attempt(&mut self, x: &[f32], success: bool) {
         let n = self.settings.n_rollouts;
         let Some(i) = self
             .state
@@ -314,12 +355,56 @@ impl Teacher for GanTeacher {
         else {
             return;
         };
-        self.state.pending[i]
-            .1
-            .push(f32::from(u8::from(outcome.success)));
+        self.state.pending[i].1.push(f32::from(u8::from(success)));
         if self.state.pending[i].1.len() == n {
             let (goal, successes) = self.state.pending.remove(i).expect("index found above");
             self.label(goal, &successes);
+        }
+    }
+}
+
+impl Teacher for GanTeacher {
+    fn propose(&mut self) -> TaskSpec {
+        if let Some(x) = self.state.queue.pop_front() {
+            return self.target.task(x);
+        }
+        // `sample_task`: an old goal with probability p_old (once there is one), else a new one.
+        let u: f64 = self.state.rng.random();
+        let x = if u <= self.settings.p_old && !self.state.old.is_empty() {
+            let i = self.state.rng.random_range(0..self.state.old.len());
+            let old = self.state.old[i].clone();
+            self.with_noise(&old)
+        } else {
+            let goal = self.generated_goal();
+            for _ in 1..self.settings.n_rollouts {
+                self.state.queue.push_back(goal.clone());
+            }
+            self.state.pending.push_back((goal.clone(), vec![]));
+            // Attempts that never come back must not grow the state without bound.
+            while self.state.pending.len() > 10 * self.settings.update_size.max(100) {
+                self.state.pending.pop_front();
+            }
+            goal
+        };
+        self.target.task(x)
+    }
+
+    fn observe(&mut self, task: &TaskSpec, outcome: &EpisodeOutcome) {
+        if let Some(x) = self.target.get(task) {
+            self.record_attempt(&x.to_vec(), outcome.success);
+        }
+    }
+
+    /// A rejected generated goal counts as failed attempts (it is no goal of intermediate
+    /// difficulty) and its queued copies are dropped; a rejected replayed old goal is dropped.
+    fn task_rejected(&mut self, task: &TaskSpec) {
+        let Some(x) = self.target.get(task).map(<[f32]>::to_vec) else {
+            return;
+        };
+        let before = self.state.queue.len();
+        self.state.queue.retain(|q| *q != x);
+        for _ in 0..=(before - self.state.queue.len()) {
+            self.record_attempt(&x, false);
         }
     }
 
@@ -335,5 +420,141 @@ impl Teacher for GanTeacher {
         self.gan.load(&c.gan)?;
         self.state = c.state;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use moc_api::testkit::teacher::synthetic_env;
+
+    use super::*;
+
+    fn small(update_size: usize, n_rollouts: usize, p_old: f64) -> GanTeacherSettings {
+        GanTeacherSettings {
+            update_size,
+            n_rollouts,
+            p_old,
+            n_iterations: 5,
+            gan: GanShape {
+                generator_hidden: 16,
+                discriminator_hidden: 16,
+                batch_size: 8,
+                learning_rate: 1e-3,
+            },
+            ..Default::default()
+        }
+    }
+
+    fn teacher(settings: GanTeacherSettings) -> GanTeacher {
+        let space = synthetic_env().goal.unwrap();
+        GanTeacher::new(TaskTarget::Goal, settings, space, 3)
+    }
+
+    fn goal(task: &TaskSpec) -> Vec<f32> {
+        task.goal.clone().unwrap()
+    }
+
+    fn outcome(success: bool) -> EpisodeOutcome {
+        EpisodeOutcome {
+            success,
+            ..Default::default()
+        }
+    }
+
+    /// TeachMyAgent's `state_noise_level` 0.01 of the range (0.1 gave a std equal to the
+    /// point maze's goal radius).
+    #[test]
+    fn goal_noise_has_a_std_of_one_hundredth_of_the_range() {
+        let mut t = teacher(GanTeacherSettings::default());
+        let centre = vec![0.0, 2.0];
+        let n = 20_000;
+        let draws: Vec<Vec<f32>> = (0..n).map(|_| t.with_noise(&centre)).collect();
+        for (i, range) in [(0, 2.0f64), (1, 4.0)] {
+            let var = draws
+                .iter()
+                .map(|x| (x[i] as f64 - centre[i] as f64).powi(2))
+                .sum::<f64>()
+                / n as f64;
+            let ratio = var.sqrt() / (0.01 * range);
+            assert!((0.95..1.05).contains(&ratio), "dim {i}: std ratio {ratio}");
+        }
+    }
+
+    /// Goals with a success rate above r_max fill the buffer; a replay is the buffered goal
+    /// plus noise, handed out once and never labelled.
+    #[test]
+    fn mastered_goals_are_buffered_and_replayed_once_with_noise_unlabelled() {
+        let mut t = teacher(small(1000, 2, 1.0));
+        // The first proposal is generated (empty buffer): both attempts succeed, rate 1.
+        let g = goal(&t.propose());
+        assert_eq!(goal(&t.propose()), g, "a generated goal is handed out n_rollouts times");
+        t.observe(&TaskSpec::with_goal(g.clone()), &outcome(true));
+        t.observe(&TaskSpec::with_goal(g.clone()), &outcome(true));
+        assert_eq!(t.old_goals(), &[g.clone()]);
+        assert_eq!(t.state.goals.len(), 1);
+        // With p_old = 1 every next proposal replays it, each a fresh noisy copy.
+        let replays: Vec<Vec<f32>> = (0..50).map(|_| goal(&t.propose())).collect();
+        for r in &replays {
+            assert_ne!(*r, g, "a replay must carry noise");
+            let far = r.iter().zip(&g).any(|(a, b)| (a - b).abs() > 5.0 * 0.01 * 4.0);
+            assert!(!far, "replay {r:?} too far from {g:?}");
+            t.observe(&TaskSpec::with_goal(r.clone()), &outcome(false));
+        }
+        let distinct: std::collections::HashSet<String> =
+            replays.iter().map(|r| format!("{r:?}")).collect();
+        assert_eq!(distinct.len(), replays.len(), "each replay is handed out once");
+        assert_eq!(t.state.goals.len(), 1, "replays are not labelled");
+        assert!(t.state.pending.is_empty());
+        // An in-band goal (rate 0.5) is positive but not buffered.
+        let mut t = teacher(small(1000, 2, 0.0));
+        let g = goal(&t.propose());
+        t.observe(&TaskSpec::with_goal(g.clone()), &outcome(true));
+        t.observe(&TaskSpec::with_goal(g.clone()), &outcome(false));
+        assert!(t.old_goals().is_empty());
+        assert_eq!(t.state.labels, vec![true]);
+    }
+
+    #[test]
+    fn a_batch_without_a_positive_label_skips_the_gan_update() {
+        let mut t = teacher(small(10, 1, 0.0));
+        let weights = |t: &GanTeacher| serde_json::to_value(t.gan.state().unwrap()).unwrap();
+        let before = weights(&t);
+        for _ in 0..10 {
+            let task = t.propose();
+            t.observe(&task, &outcome(false));
+        }
+        assert_eq!((t.updates(), t.skipped_updates()), (0, 1));
+        assert_eq!(weights(&t), before);
+        // Still uniform: the next 200 goals cover the box.
+        let xs: Vec<f32> = (0..200).map(|_| goal(&t.propose())[1]).collect();
+        assert!(xs.iter().any(|x| *x < 0.5) && xs.iter().any(|x| *x > 3.5));
+        // A batch with one positive (rate in the band) trains.
+        let mut t = teacher(small(4, 2, 0.0));
+        for i in 0..4 {
+            let task = t.propose();
+            t.observe(&task, &outcome(i == 0));
+            let task = t.propose();
+            t.observe(&task, &outcome(false));
+        }
+        assert_eq!((t.updates(), t.skipped_updates()), (1, 0));
+    }
+
+    #[test]
+    fn a_rejected_goal_is_labelled_negative_and_not_handed_out_again() {
+        let mut t = teacher(small(1000, 3, 0.0));
+        let g = goal(&t.propose());
+        t.task_rejected(&TaskSpec::with_goal(g.clone()));
+        assert_eq!(t.state.labels, vec![false]);
+        assert!(t.state.queue.is_empty() && t.state.pending.is_empty());
+        let next = goal(&t.propose());
+        assert_ne!(next, g);
+        // A rejected replay changes nothing.
+        let mut t = teacher(small(1000, 1, 1.0));
+        let task = t.propose();
+        t.observe(&task, &outcome(true));
+        let replay = t.propose();
+        t.task_rejected(&replay);
+        assert_eq!(t.state.labels, vec![false]);
+        assert_eq!(t.old_goals().len(), 1);
     }
 }
