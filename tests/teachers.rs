@@ -327,7 +327,16 @@ impl MazeDistance {
             if d > dist[i * n + j] {
                 continue;
             }
-            for (di, dj) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)] {
+            for (di, dj) in [
+                (-1i64, 0i64),
+                (1, 0),
+                (0, -1),
+                (0, 1),
+                (-1, -1),
+                (-1, 1),
+                (1, -1),
+                (1, 1),
+            ] {
                 let (a, b) = (i as i64 + di, j as i64 + dj);
                 if a < 0 || b < 0 || a >= n as i64 || b >= n as i64 {
                     continue;
@@ -458,7 +467,9 @@ fn point_maze_toy_measurements() {
         println!(
             "{spec}: radius {:.2} (per seed {:?}), rejected {:.1}%, in band {:.1}%, all-rejected seeds {}/{}; {:.0} s",
             mean(|r| r.radius),
-            runs.iter().map(|r| (r.radius * 100.0).round() / 100.0).collect::<Vec<_>>(),
+            runs.iter()
+                .map(|r| (r.radius * 100.0).round() / 100.0)
+                .collect::<Vec<_>>(),
             100.0 * mean(|r| r.rejected),
             100.0 * mean(|r| r.band),
             runs.iter().filter(|r| r.all_rejected).count(),

@@ -731,8 +731,14 @@ mod tests {
             TeacherOp::SaveLoad { seed: 3 },
             TeacherOp::Propose,
         ];
-        check_teacher_ops(&UniformGoalConfig::default(), &env, TaskTarget::Goal, 1, &ops)
-            .unwrap();
+        check_teacher_ops(
+            &UniformGoalConfig::default(),
+            &env,
+            TaskTarget::Goal,
+            1,
+            &ops,
+        )
+        .unwrap();
         let out = FlawedConfig {
             flaw: Some(Flaw::OutOfBox),
         };

@@ -1,15 +1,27 @@
 //! `adr`: Automatic Domain Randomisation (OpenAI et al. 2019), after TeachMyAgent's
-//! implementation.
+//! `teachers/algos/adr.py`.
 //!
-//! The teacher keeps a current box `[lo_i, hi_i]` inside the task box, starting from an initial
-//! point (default: uniform in the box, from the teacher's seed, as TeachMyAgent) or an initial
-//! box. A proposal is uniform in the current box; with probability `boundary_sampling_p` one
-//! random dimension is then pinned to one of its current boundaries (one that can still grow,
-//! the other only if both can). Every observed task whose value equals a current boundary adds
-//! its performance to that boundary's queue; when the queue holds `queue_len` values it is
-//! emptied and the boundary moves outwards by `step_size` (a fraction of the dimension's width)
-//! if the mean is `>= threshold_high`, inwards if it is `<= threshold_low` (never crossing the
-//! other boundary nor leaving the task box).
+//! The teacher keeps a current box `[lo_i, hi_i]` inside the task box, starting from a point:
+//! `initial_point`, else the target part of the env's feasible task (`TeacherInit::feasible_task`,
+//! a task the env accepts), else a uniform point of the box (TeachMyAgent's rule without an
+//! initial distribution; in the point maze that lands inside the wall for about a third of the
+//! seeds, and then every proposal is rejected). `initial_box` starts from a box instead.
+//!
+//! A proposal is uniform in the current box; with probability `boundary_sampling_p` one random
+//! dimension is then pinned to its lower or upper boundary (one of the two at random) unless both
+//! boundaries sit at the task box's edge (`sample_task`: a boundary at the edge is still tested,
+//! so it can pull back from the edge). Every observed task whose value equals a current boundary
+//! adds its performance (the raw episode return by default, as the reference) to that
+//! boundary's queue; when the queue holds `queue_len` values it is emptied and the boundary
+//! moves outwards by `step_size` (task units) if the mean is `>= threshold_high`, inwards if it
+//! is `<= threshold_low` (never crossing the other boundary nor leaving the task box).
+//!
+//! Thresholds are in the units of the performance signal and have no default: TeachMyAgent
+//! refuses to run ADR without them (its benchmark's 0 and 180 are BipedalWalker returns). A task
+//! the env rejects is no outcome and ADR does nothing with it.
+//!
+//! Defaults: TeachMyAgent's benchmark (`run_utils/teacher_args_handler.py`):
+//! `boundary_sampling_p` 0.7, `step_size` 0.1, `queue_len` 10.
 
 use std::collections::VecDeque;
 
@@ -24,32 +36,28 @@ use serde::{Deserialize, Serialize};
 
 use super::{RewardSignal, bounded_space, check_unit};
 
-/// Config of the `adr` teacher. Defaults are TeachMyAgent's except the performance signal and
-/// thresholds: TeachMyAgent thresholds episodic returns at (0, 500) (BipedalWalker); here the
-/// default performance is success (the paper's choice) with thresholds (0.2, 0.8).
+/// Config of the `adr` teacher; defaults are TeachMyAgent's benchmark, thresholds are required.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AdrConfig {
     /// Which part of the task to propose (default: the goal).
     pub target: TaskTarget,
-    /// Starting point of the box (default none: uniform in the task box, seeded).
+    /// Starting point of the box (default none: the env's feasible task).
     pub initial_point: Option<Vec<f32>>,
     /// Starting box instead of a point (default none); must lie inside the task box.
     pub initial_box: Option<BoxSpace>,
-    /// Probability of pinning one dimension to a boundary (0.5).
+    /// Probability of pinning one dimension to a boundary (0.7).
     pub boundary_sampling_p: f64,
-    /// Boundary move, as a fraction of each dimension's width (0.05).
+    /// Boundary move, in task units (0.1).
     pub step_size: f64,
     /// Performances per boundary before a decision (10).
     pub queue_len: usize,
-    /// Shrink when the mean performance is at most this (0.2).
-    pub threshold_low: f64,
-    /// Expand when the mean performance is at least this (0.8).
-    pub threshold_high: f64,
-    /// Which outcome number is the performance (default: success, 1 or 0).
+    /// Shrink when the mean performance is at most this (required; `min_reward_thr`).
+    pub threshold_low: Option<f64>,
+    /// Expand when the mean performance is at least this (required; `max_reward_thr`).
+    pub threshold_high: Option<f64>,
+    /// Which outcome number is the performance (default: the episode return).
     pub reward: RewardSignal,
-    /// If set, `[lo, hi]` rescales the performance to `[0, 1]` (default none).
-    pub reward_bounds: Option<[f32; 2]>,
 }
 
 impl Default for AdrConfig {
@@ -58,20 +66,34 @@ impl Default for AdrConfig {
             target: TaskTarget::Goal,
             initial_point: None,
             initial_box: None,
-            boundary_sampling_p: 0.5,
-            step_size: 0.05,
+            boundary_sampling_p: 0.7,
+            step_size: 0.1,
             queue_len: 10,
-            threshold_low: 0.2,
-            threshold_high: 0.8,
-            reward: RewardSignal::Success,
-            reward_bounds: None,
+            threshold_low: None,
+            threshold_high: None,
+            reward: RewardSignal::EpisodeReturn,
         }
     }
 }
 
 impl AdrConfig {
-    /// Builds the concrete teacher.
-    pub fn teacher(&self, env: &EnvSpec, seed: u64) -> Result<AdrTeacher> {
+    /// This config with the given thresholds.
+    pub fn with_thresholds(low: f64, high: f64) -> Self {
+        Self {
+            threshold_low: Some(low),
+            threshold_high: Some(high),
+            ..Self::default()
+        }
+    }
+
+    /// Builds the concrete teacher; its start point (when neither `initial_point` nor
+    /// `initial_box` is given) is the target part of `feasible_task`, if set.
+    pub fn teacher(
+        &self,
+        env: &EnvSpec,
+        seed: u64,
+        feasible_task: &TaskSpec,
+    ) -> Result<AdrTeacher> {
         let space = bounded_space(self.target.space(env)?, "adr")?;
         check_unit("adr", "boundary_sampling_p", self.boundary_sampling_p)?;
         if !(self.step_size > 0.0 && self.step_size.is_finite()) {
@@ -83,10 +105,16 @@ impl AdrConfig {
         if self.queue_len == 0 {
             return Err(MocError::invalid("teacher `adr`: queue_len must be >= 1"));
         }
-        if self.threshold_low.is_nan() || self.threshold_low >= self.threshold_high {
+        let (Some(lo_t), Some(hi_t)) = (self.threshold_low, self.threshold_high) else {
+            return Err(MocError::invalid(
+                "teacher `adr`: threshold_low and threshold_high are required, in the units of \
+                 `reward` (the raw episode return by default; TeachMyAgent's BipedalWalker \
+                 values were 0 and 180)",
+            ));
+        };
+        if !(lo_t.is_finite() && hi_t.is_finite() && lo_t < hi_t) {
             return Err(MocError::invalid(format!(
-                "teacher `adr`: need threshold_low < threshold_high, got {} and {}",
-                self.threshold_low, self.threshold_high
+                "teacher `adr`: need finite threshold_low < threshold_high, got {lo_t} and {hi_t}"
             )));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -97,23 +125,30 @@ impl AdrConfig {
                 ));
             }
             (Some(p), None) => {
-                space.check("initial_point", p)?;
+                space.check("teacher `adr`: initial_point", p)?;
                 (p.clone(), p.clone())
             }
             (None, Some(b)) => {
-                space.check("initial_box.low", &b.low)?;
-                space.check("initial_box.high", &b.high)?;
+                space.check("teacher `adr`: initial_box.low", &b.low)?;
+                space.check("teacher `adr`: initial_box.high", &b.high)?;
                 BoxSpace::new(b.low.clone(), b.high.clone())?;
                 (b.low.clone(), b.high.clone())
             }
-            (None, None) => {
-                let p = space.sample(&mut rng);
-                (p.clone(), p)
-            }
+            (None, None) => match self.target.get(feasible_task) {
+                Some(p) => {
+                    space.check("teacher `adr`: the env's feasible task", p)?;
+                    (p.to_vec(), p.to_vec())
+                }
+                None => {
+                    let p = space.sample(&mut rng);
+                    (p.clone(), p)
+                }
+            },
         };
         let d = space.dim();
         Ok(AdrTeacher {
             config: self.clone(),
+            thresholds: (lo_t, hi_t),
             state: State {
                 rng,
                 low,
@@ -130,8 +165,11 @@ impl AdrConfig {
 #[typetag::serde(name = "adr")]
 impl TeacherConfig for AdrConfig {
     fn build(&self, init: &TeacherInit) -> Result<Box<dyn Teacher>> {
-        let (env, seed) = (&init.env, init.seed);
-        Ok(Box::new(self.teacher(env, seed)?))
+        Ok(Box::new(self.teacher(
+            &init.env,
+            init.seed,
+            &init.feasible_task,
+        )?))
     }
 }
 
@@ -160,6 +198,8 @@ struct State {
 /// The teacher built by [`AdrConfig`].
 pub struct AdrTeacher {
     config: AdrConfig,
+    /// (threshold_low, threshold_high).
+    thresholds: (f64, f64),
     space: BoxSpace,
     state: State,
 }
@@ -168,10 +208,6 @@ impl AdrTeacher {
     /// The current box `(low, high)`.
     pub fn current_box(&self) -> (&[f32], &[f32]) {
         (&self.state.low, &self.state.high)
-    }
-
-    fn step(&self, i: usize) -> f32 {
-        (self.config.step_size * (self.space.high[i] as f64 - self.space.low[i] as f64)) as f32
     }
 }
 
@@ -195,17 +231,13 @@ impl Teacher for AdrTeacher {
             let i = s.rng.random_range(0..d);
             let min_capped = s.low[i] <= self.space.low[i];
             let max_capped = s.high[i] >= self.space.high[i];
-            match (min_capped, max_capped) {
-                (false, false) => {
-                    x[i] = if s.rng.random::<f64>() < 0.5 {
-                        s.low[i]
-                    } else {
-                        s.high[i]
-                    }
-                }
-                (false, true) => x[i] = s.low[i],
-                (true, false) => x[i] = s.high[i],
-                (true, true) => {}
+            // The reference tests either boundary, capped or not, unless both are capped.
+            if !(min_capped && max_capped) {
+                x[i] = if s.rng.random::<f64>() < 0.5 {
+                    s.low[i]
+                } else {
+                    s.high[i]
+                };
             }
         }
         self.config.target.task(self.space.clip(&x))
@@ -218,15 +250,15 @@ impl Teacher for AdrTeacher {
         if !self.space.contains(x) {
             return;
         }
-        let r = self.config.reward.value(outcome, self.config.reward_bounds);
+        let r = self.config.reward.value(outcome, None);
         if !r.is_finite() {
             return;
         }
         self.state.episodes += 1;
-        let (lo_t, hi_t) = (self.config.threshold_low, self.config.threshold_high);
+        let (lo_t, hi_t) = self.thresholds;
         let q = self.config.queue_len;
+        let step = self.config.step_size as f32;
         for (i, xi) in x.iter().enumerate() {
-            let step = self.step(i);
             let (cur_min, cur_max) = (self.state.low[i], self.state.high[i]);
             let s = &mut self.state;
             if *xi == cur_min {
@@ -278,30 +310,130 @@ impl Teacher for AdrTeacher {
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{check_contract, env, part};
+    use moc_api::testkit::teacher::{TeacherCheck, check_teacher, synthetic_env};
+
     use super::*;
 
+    fn env() -> EnvSpec {
+        synthetic_env()
+    }
+
+    fn goal(task: &TaskSpec) -> Vec<f32> {
+        task.goal.clone().unwrap()
+    }
+
+    /// Success returns 1, failure 0: thresholds 0.2 and 0.8 in return units.
+    fn config() -> AdrConfig {
+        AdrConfig::with_thresholds(0.2, 0.8)
+    }
+
     #[test]
-    fn adr_contract_bounds_seeds_and_checkpoint() {
-        check_contract(&AdrConfig::default(), TaskTarget::Goal, 300);
+    fn adr_passes_the_teacher_contract() {
+        check_teacher(&config(), &TeacherCheck::goal(300)).unwrap();
         let start = AdrConfig {
             target: TaskTarget::InitialState,
             queue_len: 3,
+            ..config()
+        };
+        check_teacher(&start, &TeacherCheck::initial_state(300)).unwrap();
+    }
+
+    #[test]
+    fn thresholds_are_required_and_named() {
+        let err = AdrConfig::default()
+            .teacher(&env(), 0, &TaskSpec::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("threshold_low and threshold_high are required"),
+            "{err}"
+        );
+    }
+
+    /// Without an initial point ADR starts from the env's feasible task (a uniform start lands
+    /// in the point maze's wall for about a third of the seeds).
+    #[test]
+    fn the_start_point_is_the_envs_feasible_task() {
+        let feasible = TaskSpec::with_goal(vec![0.25, 3.5]);
+        let mut t = config().teacher(&env(), 9, &feasible).unwrap();
+        assert_eq!(t.current_box(), (&[0.25, 3.5][..], &[0.25, 3.5][..]));
+        assert_eq!(goal(&t.propose()), vec![0.25, 3.5]);
+        // Without a feasible goal, TeachMyAgent's uniform point.
+        let t = config().teacher(&env(), 9, &TaskSpec::default()).unwrap();
+        assert_ne!(t.current_box().0, &[0.25, 3.5][..]);
+        // A feasible task outside the box is an error naming it.
+        let bad = TaskSpec::with_goal(vec![0.0, 9.0]);
+        let err = config().teacher(&env(), 9, &bad).err().unwrap().to_string();
+        assert!(err.contains("feasible task[1]"), "{err}");
+    }
+
+    /// Raw units: from the point (0, 2) every task sits on all four boundaries, so after 10
+    /// episodes with a raw return of 150 (>= 100) each boundary moves out by exactly 0.1 task
+    /// units (the old rule moved by 0.05 of the width, 0.2 in the second dimension, and its
+    /// default success signal would not have moved at all).
+    #[test]
+    fn boundaries_move_by_step_size_on_the_raw_return() {
+        let mut t = AdrConfig::with_thresholds(0.0, 100.0)
+            .teacher(&env(), 3, &TaskSpec::with_goal(vec![0.0, 2.0]))
+            .unwrap();
+        let o = EpisodeOutcome {
+            episode_return: 150.0,
             ..Default::default()
         };
-        check_contract(&start, TaskTarget::InitialState, 300);
+        for _ in 0..10 {
+            let task = t.propose();
+            t.observe(&task, &o);
+        }
+        let (lo, hi) = t.current_box();
+        let close = |a: &[f32], b: [f32; 2]| a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-6);
+        assert!(
+            close(lo, [-0.1, 1.9]) && close(hi, [0.1, 2.1]),
+            "{lo:?} {hi:?}"
+        );
+    }
+
+    /// A dimension whose upper boundary sits at the box edge is still tested there, so failures
+    /// pull it back (the old rule only pinned boundaries that could grow).
+    #[test]
+    fn a_boundary_at_the_box_edge_can_pull_back() {
+        let config = AdrConfig {
+            initial_box: Some(BoxSpace::new(vec![0.0, 1.0], vec![1.0, 3.0]).unwrap()),
+            boundary_sampling_p: 1.0,
+            ..config()
+        };
+        let mut t = config.teacher(&env(), 1, &TaskSpec::default()).unwrap();
+        let failure = EpisodeOutcome::default();
+        for _ in 0..400 {
+            let task = t.propose();
+            t.observe(&task, &failure);
+        }
+        let (lo, hi) = t.current_box();
+        assert!(hi[0] < 1.0, "the edge boundary never moved: {lo:?} {hi:?}");
+        // Both boundaries of a dimension at the edges: that dimension is never pinned.
+        let full = AdrConfig {
+            initial_box: Some(BoxSpace::new(vec![-1.0, 1.0], vec![1.0, 3.0]).unwrap()),
+            boundary_sampling_p: 1.0,
+            ..AdrConfig::with_thresholds(0.2, 0.8)
+        };
+        let mut t = full.teacher(&env(), 1, &TaskSpec::default()).unwrap();
+        for _ in 0..400 {
+            let task = t.propose();
+            t.observe(&task, &failure);
+        }
+        assert_eq!((t.current_box().0[0], t.current_box().1[0]), (-1.0, 1.0));
     }
 
     fn width_after(success: bool, episodes: usize) -> Vec<f32> {
-        let config = AdrConfig {
-            initial_point: Some(vec![0.0, 2.0]),
-            ..Default::default()
-        };
-        let mut t = config.teacher(&env(), 3).unwrap();
+        let mut t = config()
+            .teacher(&env(), 3, &TaskSpec::with_goal(vec![0.0, 2.0]))
+            .unwrap();
+        let r = f32::from(u8::from(success));
         for _ in 0..episodes {
             let task = t.propose();
-            assert!(env().goal.unwrap().contains(&part(&task, TaskTarget::Goal)));
+            assert!(env().goal.unwrap().contains(&goal(&task)));
             let o = EpisodeOutcome {
+                episode_return: r,
                 success,
                 ..Default::default()
             };
@@ -319,13 +451,12 @@ mod tests {
         // Full widths are 2 and 4.
         assert!(grown[0] >= 1.8 && grown[1] >= 3.6, "{grown:?}");
         assert_eq!(none, vec![0.0, 0.0]);
-        // A box shrinks when the student fails at its boundaries (boundaries at the task box's
-        // edge are never tested, as in TeachMyAgent, so start strictly inside).
+        // A box inside the task box shrinks when the student fails at its boundaries.
         let config = AdrConfig {
             initial_box: Some(BoxSpace::new(vec![-0.5, 1.0], vec![0.5, 3.0]).unwrap()),
-            ..Default::default()
+            ..config()
         };
-        let mut t = config.teacher(&env(), 1).unwrap();
+        let mut t = config.teacher(&env(), 1, &TaskSpec::default()).unwrap();
         for _ in 0..3000 {
             let task = t.propose();
             t.observe(&task, &EpisodeOutcome::default());

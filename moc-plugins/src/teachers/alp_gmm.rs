@@ -7,7 +7,12 @@
 //! (task, ALP) points of the last `fit_rate` episodes and the lowest AIC (or BIC) is kept.
 //! A proposal picks a component in proportion to its mean ALP, draws from it and clips to the
 //! box; before the first fit, and with probability `random_task_ratio` after, the task is
-//! uniform.
+//! uniform. A task the env rejects is no outcome and ALP-GMM does nothing with it (no ALP can be
+//! measured without an episode).
+//!
+//! Defaults: the published paper's (Portelas et al. 2019: fit rate 250, k in 2..=10, 20% random
+//! tasks), which are also the `ALPGMM` constructor's in TeachMyAgent (its benchmark runs used
+//! 150, 2..=9 and 5%).
 
 use std::collections::VecDeque;
 
@@ -25,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use super::gmm::{self, Criterion, EmOptions, Gmm};
 use super::{RewardSignal, bounded_space, check_unit, from_unit01, to_unit01};
 
-/// Config of the `alp-gmm` teacher; defaults are TeachMyAgent's.
+/// Config of the `alp-gmm` teacher; defaults are Portelas et al. 2019's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AlpGmmConfig {
@@ -39,7 +44,7 @@ pub struct AlpGmmConfig {
     pub k_max: usize,
     /// Probability of a uniform task after the bootstrap (0.2).
     pub random_task_ratio: f64,
-    /// Which outcome number is the reward (default: the episodic return, as TeachMyAgent).
+    /// Which outcome number is the reward (default: the episodic return, as the paper).
     pub reward: RewardSignal,
     /// If set, `[lo, hi]` rescales the reward to `[0, 1]` (TeachMyAgent's env reward bounds);
     /// default none (raw reward).

@@ -8,7 +8,10 @@
 //! its positive time-reward covariance (the learning progress; its absolute value with
 //! `absolute_lp`), draws from it, marginalises to the task dims (drops time and reward) and
 //! clips to the box; before the bootstrap ends, and with probability `random_task_ratio` after,
-//! the task is uniform.
+//! the task is uniform. A task the env rejects is no outcome and Covar-GMM does nothing with it.
+//!
+//! Defaults: TeachMyAgent's `CovarGMM` constructor (Portelas et al. 2019's Covar-GMM baseline:
+//! fit rate 250, k in 2..=10, 20% random tasks; its benchmark runs used 150, 2..=14 and 10%).
 
 use std::collections::VecDeque;
 
@@ -24,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use super::gmm::{self, Criterion, EmOptions, Gmm};
 use super::{RewardSignal, bounded_space, check_unit, from_unit01, to_unit01};
 
-/// Config of the `covar-gmm` teacher; defaults are TeachMyAgent's.
+/// Config of the `covar-gmm` teacher; defaults are TeachMyAgent's `CovarGMM` constructor's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CovarGmmConfig {
@@ -34,7 +37,7 @@ pub struct CovarGmmConfig {
     pub fit_rate: usize,
     /// Uniform episodes before the first fit (default none: `fit_rate`).
     pub n_bootstrap: Option<usize>,
-    /// Smallest number of components tried (1).
+    /// Smallest number of components tried (2).
     pub k_min: usize,
     /// Largest number of components tried (10).
     pub k_max: usize,
@@ -58,7 +61,7 @@ impl Default for CovarGmmConfig {
             target: TaskTarget::Goal,
             fit_rate: 250,
             n_bootstrap: None,
-            k_min: 1,
+            k_min: 2,
             k_max: 10,
             random_task_ratio: 0.2,
             absolute_lp: false,
@@ -251,17 +254,20 @@ impl Teacher for CovarGmmTeacher {
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{check_contract, env, learnable_quarter};
+    use moc_api::testkit::teacher::{
+        TeacherCheck, check_teacher, learnable_quarter, synthetic_env as env,
+    };
+
     use super::*;
 
     #[test]
-    fn covar_gmm_contract_bounds_seeds_and_checkpoint() {
+    fn covar_gmm_passes_the_teacher_contract() {
         let small = CovarGmmConfig {
             fit_rate: 60,
             k_max: 4,
             ..Default::default()
         };
-        check_contract(&small, TaskTarget::Goal, 300);
+        check_teacher(&small, &TeacherCheck::goal(300)).unwrap();
         let start = CovarGmmConfig {
             target: TaskTarget::InitialState,
             fit_rate: 50,
@@ -271,7 +277,26 @@ mod tests {
             absolute_lp: true,
             ..Default::default()
         };
-        check_contract(&start, TaskTarget::InitialState, 300);
+        check_teacher(&start, &TeacherCheck::initial_state(300)).unwrap();
+    }
+
+    /// TeachMyAgent's `potential_ks = np.arange(2, 11)`: the first fit tries k = 2..=10.
+    #[test]
+    fn the_default_fit_tries_two_to_ten_components() {
+        let mut t = CovarGmmConfig::default().teacher(&env(), 1).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let space = env().goal.unwrap();
+        for _ in 0..250 {
+            let task = t.propose();
+            let o = moc_api::testkit::teacher::bump_outcome(
+                task.goal.as_ref().unwrap(),
+                &space,
+                &mut rng,
+            );
+            t.observe(&task, &o);
+        }
+        let ks: Vec<usize> = t.last_scores().iter().map(|(k, _)| *k).collect();
+        assert_eq!(ks, (2..=10).collect::<Vec<_>>());
     }
 
     #[test]
@@ -281,7 +306,7 @@ mod tests {
             ..Default::default()
         };
         let mut t = config.teacher(&env(), 3).unwrap();
-        let (share, uniform) = learnable_quarter(&mut t, 2000);
+        let (share, uniform) = learnable_quarter(&mut t, 2000).unwrap();
         println!(
             "covar-gmm: k = {:?}, {:.1}% of proposals in the learnable quarter after 2000 \
              episodes (uniform: {:.1}%)",

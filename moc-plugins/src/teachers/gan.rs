@@ -20,8 +20,7 @@
 use burn::module::{Module, Param, ParamId};
 use burn::nn::Linear;
 use burn::optim::{
-    GradientsParams, LearningRate, ModuleOptimizer, Optimizer, RecordState, StateSink,
-    StateSource,
+    GradientsParams, LearningRate, ModuleOptimizer, Optimizer, RecordState, StateSink, StateSource,
 };
 use burn::tensor::activation::{leaky_relu, relu, tanh};
 use moc_api::backend::{Device, Tensor, device, seeded_linear_with_bound, tensor2, to_vec};
@@ -164,7 +163,9 @@ impl Optimizer for TfRmsProp {
     ) -> (Tensor<D>, Option<Self::State<D>>) {
         let ms = state.map_or_else(|| grad.ones_like(), |s| s.ms);
         let ms = ms.mul_scalar(self.decay) + grad.clone().square().mul_scalar(1.0 - self.decay);
-        let delta = grad.div(ms.clone().add_scalar(self.epsilon).sqrt()).mul_scalar(lr);
+        let delta = grad
+            .div(ms.clone().add_scalar(self.epsilon).sqrt())
+            .mul_scalar(lr);
         (tensor - delta, Some(TfRmsPropState { ms }))
     }
 
@@ -422,7 +423,11 @@ mod tests {
         let stepped = opt.step(1e-3, layer, grads);
         let w1 = to_vec(stepped.weight.val())[0];
         let expected = 1e-3 * 2.0 / 1.3f32.sqrt();
-        assert!(((w0 - w1) - expected).abs() < 1e-7, "{} vs {expected}", w0 - w1);
+        assert!(
+            ((w0 - w1) - expected).abs() < 1e-7,
+            "{} vs {expected}",
+            w0 - w1
+        );
         // Biases start at zero (TensorFlow's dense default).
         let b = to_vec(stepped.bias.unwrap().val())[0];
         assert!((b + 1e-3).abs() < 1e-7, "bias {b}");

@@ -487,7 +487,11 @@ mod tests {
         let mut t = teacher(small(1000, 2, 1.0));
         // The first proposal is generated (empty buffer): both attempts succeed, rate 1.
         let g = goal(&t.propose());
-        assert_eq!(goal(&t.propose()), g, "a generated goal is handed out n_rollouts times");
+        assert_eq!(
+            goal(&t.propose()),
+            g,
+            "a generated goal is handed out n_rollouts times"
+        );
         t.observe(&TaskSpec::with_goal(g.clone()), &outcome(true));
         t.observe(&TaskSpec::with_goal(g.clone()), &outcome(true));
         assert_eq!(t.old_goals(), &[g.clone()]);
@@ -496,13 +500,20 @@ mod tests {
         let replays: Vec<Vec<f32>> = (0..50).map(|_| goal(&t.propose())).collect();
         for r in &replays {
             assert_ne!(*r, g, "a replay must carry noise");
-            let far = r.iter().zip(&g).any(|(a, b)| (a - b).abs() > 5.0 * 0.01 * 4.0);
+            let far = r
+                .iter()
+                .zip(&g)
+                .any(|(a, b)| (a - b).abs() > 5.0 * 0.01 * 4.0);
             assert!(!far, "replay {r:?} too far from {g:?}");
             t.observe(&TaskSpec::with_goal(r.clone()), &outcome(false));
         }
         let distinct: std::collections::HashSet<String> =
             replays.iter().map(|r| format!("{r:?}")).collect();
-        assert_eq!(distinct.len(), replays.len(), "each replay is handed out once");
+        assert_eq!(
+            distinct.len(),
+            replays.len(),
+            "each replay is handed out once"
+        );
         assert_eq!(t.state.goals.len(), 1, "replays are not labelled");
         assert!(t.state.pending.is_empty());
         // An in-band goal (rate 0.5) is positive but not buffered.

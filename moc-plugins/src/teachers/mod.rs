@@ -1,7 +1,14 @@
 //! Task-level teachers (ALP-GMM, GoalGAN, InitialGAN, RIAC, Covar-GMM, ADR, PLR, random, fixed).
 //!
 //! Every teacher owns a seeded [`ChaCha8Rng`], proposes tasks inside the box of its
-//! [`TaskTarget`] and round-trips its whole state (RNG included) through `save` / `load`.
+//! [`TaskTarget`] and round-trips its whole state (RNG included) through `save` / `load`; each
+//! passes `moc_api::testkit::teacher::check_teacher` (tests/teachers.rs). References, defaults
+//! and deviations: `docs/teachers.md`.
+//!
+//! A task the env rejects reaches a teacher through `Teacher::task_rejected`, never as an
+//! outcome. GoalGAN / InitialGAN count it as failed attempts of the goal (an infeasible goal is
+//! no goal of intermediate difficulty) and drop its queued copies; PLR removes the level from its
+//! set; every other teacher does nothing with it.
 
 use moc_api::{BoxSpace, EpisodeOutcome, MocError, Result};
 use rand::Rng;
@@ -15,10 +22,10 @@ pub mod gan;
 pub mod gmm;
 pub mod goal_gan;
 pub mod plr;
+#[cfg(test)]
+mod proptests;
 pub mod random;
 pub mod riac;
-#[cfg(test)]
-mod test_support;
 
 /// Which number of an [`EpisodeOutcome`] a reward-driven teacher (ALP-GMM) learns from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -130,4 +137,39 @@ pub(crate) fn sample_gmm_task(
     let mut x = gmm.sample_component(j, rng);
     x.truncate(d);
     x
+}
+
+#[cfg(test)]
+mod tests {
+    use moc_api::registry::typed_config;
+    use moc_api::testkit::teacher::{build_teacher, synthetic_env};
+    use moc_api::{PluginKind, TaskTarget, TeacherConfig};
+    use serde_json::json;
+
+    #[test]
+    fn teachers_are_registered_and_reject_unknown_fields() {
+        for spec in [
+            json!({"type": "riac"}),
+            json!({"type": "covar-gmm"}),
+            json!({"type": "adr", "threshold_low": 0.2, "threshold_high": 0.8}),
+            json!({"type": "plr"}),
+            json!({"type": "alp-gmm"}),
+            json!({"type": "goal-gan"}),
+            json!({"type": "random"}),
+        ] {
+            let config = typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &spec)
+                .unwrap_or_else(|e| panic!("{spec}: {e}"));
+            let env = synthetic_env();
+            let mut t = build_teacher(config.as_ref(), &env, 0).unwrap();
+            let task = t.propose();
+            assert!(
+                env.goal
+                    .unwrap()
+                    .contains(TaskTarget::Goal.get(&task).unwrap())
+            );
+            let mut bad = spec.clone();
+            bad["no_such_field"] = json!(1);
+            assert!(typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &bad).is_err());
+        }
+    }
 }

@@ -1,20 +1,34 @@
 //! `plr`: Prioritized Level Replay (Jiang et al. 2021) over a finite set of tasks, after the
-//! authors' `level_replay/level_sampler.py`.
+//! authors' `level_replay/level_sampler.py` (and Syllabus' port, `curricula/plr/task_sampler.py`).
 //!
 //! The levels are `n_levels` tasks drawn uniformly from the box when the teacher is built (from
 //! its seed), or a given list. A proposal either replays a seen level or visits an unseen one
-//! (uniformly). The replay probability is the fraction of levels seen (the paper's
-//! "proportionate" schedule) unless `replay_prob` fixes it (always replay once every level is
-//! seen, never before any is). Replay draws a seen level from
+//! (uniformly). Replay schedule (`sample_replay_decision`): no replay until the fraction of
+//! levels seen reaches `rho` (the code's `rho`, default 1.0: every level is visited once before
+//! any replay; not the paper's staleness coefficient, which is `staleness_coef`); then replay
+//! with probability the fraction seen ("proportionate"), or `replay_prob` if given ("fixed",
+//! always replaying once every level is seen). Replay draws a seen level from
 //! `P = (1 - staleness_coef) P_score + staleness_coef P_staleness`, `P_score` the rank transform
 //! `h(S_i) = 1 / rank(S_i)^(1 / temperature)` (or the power transform `S_i^(1/temperature)`),
 //! `P_staleness` proportional to the proposals since each level was last proposed.
 //!
-//! The teacher only sees episode outcomes, not per-step value errors, so the level score is
-//! either the return's deviation from the level's running mean return (`|R - mean_before|`, a
-//! value-error proxy; a first visit is compared to the mean over all earlier episodes) or
+//! The score. The paper scores a level by the mean absolute GAE of its last episode, `(1/T)
+//! sum_t |sum_{k>=t} (gamma lambda)^(k-t) delta_k|` ("L1 value loss"), which needs the agent's
+//! value estimates; a teacher sees only the episode's outcome ([`EpisodeOutcome`]), so the score
+//! is either the return's deviation from the level's running mean return (`|R - mean_before|`,
+//! a proxy of the value error: a value function fitted to the level's past returns errs by about
+//! that much; a first visit is compared to the mean over all earlier episodes) or
 //! `1 - fractional_success`. The new score replaces the old by `S <- (1 - score_alpha) S +
 //! score_alpha s` (`score_alpha` 1: replace, the authors' default).
+//!
+//! A level the env rejects (e.g. a goal inside a wall) can never be played: it is marked
+//! infeasible and leaves the level set (neither unseen nor replayable, and out of the fraction
+//! seen, so that `rho = 1` can still be reached). If every level is infeasible, proposals are
+//! uniform over all levels (and keep being rejected).
+//!
+//! Defaults: the paper's (rank transform, temperature beta 0.1, staleness coefficient 0.1,
+//! proportionate schedule, and the code's rho 1.0, score_alpha 1.0; 200 levels, the Procgen
+//! training set size).
 
 use moc_api::teacher::{load_state, save_state};
 use moc_api::{
@@ -49,8 +63,8 @@ pub enum ScoreTransform {
     Power,
 }
 
-/// Config of the `plr` teacher; defaults are the paper's (rank, beta 0.1, rho 0.1,
-/// proportionate replay, 200 levels).
+/// Config of the `plr` teacher; defaults are the paper's (rank, beta 0.1, staleness 0.1,
+/// proportionate replay after every level is seen, 200 levels).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlrConfig {
@@ -70,11 +84,14 @@ pub struct PlrConfig {
     pub score_transform: ScoreTransform,
     /// Temperature beta of the score transform (0.1).
     pub temperature: f64,
-    /// Staleness mixing coefficient rho (0.1).
+    /// Staleness mixing coefficient, the paper's rho (0.1).
     pub staleness_coef: f64,
     /// Temperature of the (power) staleness transform (1.0).
     pub staleness_temperature: f64,
-    /// Fixed replay probability (default none: the fraction of levels seen).
+    /// Fraction of levels seen before any replay, the code's `rho` (1.0).
+    pub rho: f64,
+    /// Fixed replay probability once `rho` is reached (default none: the fraction of levels
+    /// seen, the proportionate schedule).
     pub replay_prob: Option<f64>,
     /// Score moving-average rate, 1 = replace (1.0).
     pub score_alpha: f64,
@@ -93,6 +110,7 @@ impl Default for PlrConfig {
             temperature: 0.1,
             staleness_coef: 0.1,
             staleness_temperature: 1.0,
+            rho: 1.0,
             replay_prob: None,
             score_alpha: 1.0,
         }
@@ -105,6 +123,7 @@ impl PlrConfig {
         let space = bounded_space(self.target.space(env)?, "plr")?;
         check_unit("plr", "staleness_coef", self.staleness_coef)?;
         check_unit("plr", "score_alpha", self.score_alpha)?;
+        check_unit("plr", "rho", self.rho)?;
         if let Some(p) = self.replay_prob {
             check_unit("plr", "replay_prob", p)?;
         }
@@ -140,6 +159,7 @@ impl PlrConfig {
                 levels,
                 scores: vec![0.0; n],
                 seen: vec![false; n],
+                infeasible: vec![false; n],
                 staleness: vec![0.0; n],
                 return_mean: vec![0.0; n],
                 visits: vec![0; n],
@@ -174,6 +194,9 @@ struct State {
     scores: Vec<f64>,
     /// Whether each level has been observed.
     seen: Vec<bool>,
+    /// Whether the env rejected each level.
+    #[serde(default)]
+    infeasible: Vec<bool>,
     /// Proposals since each level was last proposed.
     staleness: Vec<f64>,
     /// Running mean reward of each level.
@@ -230,7 +253,7 @@ impl PlrTeacher {
         let s = &self.state;
         let c = &self.config;
         let n = s.levels.len();
-        let seen: Vec<usize> = (0..n).filter(|i| s.seen[*i]).collect();
+        let seen: Vec<usize> = (0..n).filter(|i| self.replayable(*i)).collect();
         let mut w = vec![0.0; n];
         match c.score_transform {
             ScoreTransform::Rank => {
@@ -265,6 +288,34 @@ impl PlrTeacher {
     fn level_of(&self, x: &[f32]) -> Option<usize> {
         self.state.levels.iter().position(|l| l.as_slice() == x)
     }
+
+    /// A seen level the env did not reject.
+    fn replayable(&self, i: usize) -> bool {
+        self.state.seen[i] && !self.state.infeasible[i]
+    }
+
+    /// Levels the env rejected.
+    pub fn infeasible_levels(&self) -> usize {
+        self.state.infeasible.iter().filter(|f| **f).count()
+    }
+
+    /// Whether to replay (`sample_replay_decision`): the fraction of feasible levels seen must
+    /// reach `rho`; then always once every one is seen, else with probability `replay_prob` or
+    /// (proportionate) the fraction seen.
+    fn replay_decision(&mut self, n_seen: usize, n_feasible: usize) -> bool {
+        if n_seen == 0 {
+            return false;
+        }
+        let seen = n_seen as f64 / n_feasible as f64;
+        if seen < self.config.rho {
+            return false;
+        }
+        if n_seen == n_feasible {
+            return true;
+        }
+        let u: f64 = self.state.rng.random();
+        u < self.config.replay_prob.unwrap_or(seen)
+    }
 }
 
 fn normalise(w: &mut [f64]) {
@@ -277,27 +328,35 @@ fn normalise(w: &mut [f64]) {
 impl Teacher for PlrTeacher {
     fn propose(&mut self) -> TaskSpec {
         let n = self.state.levels.len();
-        let n_seen = self.state.seen.iter().filter(|s| **s).count();
-        let frac = n_seen as f64 / n as f64;
-        let u: f64 = self.state.rng.random();
-        let replay = match self.config.replay_prob {
-            _ if n_seen == 0 => false,
-            _ if n_seen == n => true,
-            Some(p) => u < p,
-            None => u < frac,
-        };
-        let i = if replay {
-            let w = self.replay_weights();
-            let seen: Vec<usize> = (0..n).filter(|i| self.state.seen[*i]).collect();
-            choose(&w, &seen, &mut self.state.rng)
+        let feasible: Vec<usize> = (0..n).filter(|i| !self.state.infeasible[*i]).collect();
+        let i = if feasible.is_empty() {
+            self.state.rng.random_range(0..n)
         } else {
-            let unseen: Vec<usize> = (0..n).filter(|i| !self.state.seen[*i]).collect();
-            unseen[self.state.rng.random_range(0..unseen.len())]
+            let n_seen = feasible.iter().filter(|i| self.state.seen[**i]).count();
+            if self.replay_decision(n_seen, feasible.len()) {
+                let w = self.replay_weights();
+                let seen: Vec<usize> = (0..n).filter(|i| self.replayable(*i)).collect();
+                choose(&w, &seen, &mut self.state.rng)
+            } else {
+                let unseen: Vec<usize> = feasible
+                    .iter()
+                    .copied()
+                    .filter(|i| !self.state.seen[*i])
+                    .collect();
+                unseen[self.state.rng.random_range(0..unseen.len())]
+            }
         };
         self.state.staleness.iter_mut().for_each(|s| *s += 1.0);
         self.state.staleness[i] = 0.0;
         let x = self.space.clip(&self.state.levels[i]);
         self.config.target.task(x)
+    }
+
+    /// The level can never be played: it leaves the level set.
+    fn task_rejected(&mut self, task: &TaskSpec) {
+        if let Some(i) = self.config.target.get(task).and_then(|x| self.level_of(x)) {
+            self.state.infeasible[i] = true;
+        }
     }
 
     fn observe(&mut self, task: &TaskSpec, outcome: &EpisodeOutcome) {
@@ -347,12 +406,16 @@ impl Teacher for PlrTeacher {
     }
 
     fn load(&mut self, state: serde_json::Value) -> Result<()> {
-        let state: State = load_state(state)?;
+        let mut state: State = load_state(state)?;
         let n = state.levels.len();
+        if state.infeasible.is_empty() {
+            state.infeasible = vec![false; n];
+        }
         let ok = n > 0
             && [
                 state.scores.len(),
                 state.seen.len(),
+                state.infeasible.len(),
                 state.staleness.len(),
                 state.return_mean.len(),
                 state.visits.len(),
@@ -373,24 +436,34 @@ impl Teacher for PlrTeacher {
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{check_contract, env, part};
+    use moc_api::testkit::teacher::{TeacherCheck, check_teacher, synthetic_env};
+
     use super::*;
 
+    fn env() -> EnvSpec {
+        synthetic_env()
+    }
+
+    fn goal(task: &TaskSpec) -> Vec<f32> {
+        task.goal.clone().unwrap()
+    }
+
     #[test]
-    fn plr_contract_bounds_seeds_and_checkpoint() {
+    fn plr_passes_the_teacher_contract() {
         let small = PlrConfig {
             n_levels: 30,
             ..Default::default()
         };
-        check_contract(&small, TaskTarget::Goal, 200);
+        check_teacher(&small, &TeacherCheck::goal(200)).unwrap();
         let start = PlrConfig {
             target: TaskTarget::InitialState,
             n_levels: 20,
             score: PlrScore::OneMinusSuccess,
+            rho: 0.5,
             replay_prob: Some(0.5),
             ..Default::default()
         };
-        check_contract(&start, TaskTarget::InitialState, 200);
+        check_teacher(&start, &TeacherCheck::initial_state(200)).unwrap();
     }
 
     #[test]
@@ -399,7 +472,7 @@ mod tests {
         assert_eq!(t.levels().len(), 200);
         for _ in 0..300 {
             let task = t.propose();
-            let x = part(&task, TaskTarget::Goal);
+            let x = goal(&task);
             assert!(t.levels().contains(&x));
             t.observe(&task, &EpisodeOutcome::default());
         }
@@ -409,6 +482,75 @@ mod tests {
         };
         let err = bad.teacher(&env(), 0).err().unwrap().to_string();
         assert!(err.contains("levels[1][1]"), "{err}");
+    }
+
+    /// rho = 1: the first n proposals visit the n levels once each (the old proportionate
+    /// schedule from the start replayed with probability 1/n after the first level).
+    #[test]
+    fn every_level_is_visited_once_before_any_replay() {
+        for seed in 0..5 {
+            let config = PlrConfig {
+                n_levels: 20,
+                ..Default::default()
+            };
+            let mut t = config.teacher(&env(), seed).unwrap();
+            let mut visited = std::collections::HashSet::new();
+            for _ in 0..20 {
+                let task = t.propose();
+                assert!(
+                    visited.insert(format!("{:?}", goal(&task))),
+                    "seed {seed}: a replay"
+                );
+                let o = EpisodeOutcome {
+                    episode_return: visited.len() as f32,
+                    ..Default::default()
+                };
+                t.observe(&task, &o);
+            }
+        }
+    }
+
+    /// A rejected level leaves the set: the others are all visited, then replayed, and the
+    /// rejected one is never proposed again (the old teacher kept it unseen, so it kept
+    /// proposing it, and with rho = 1 would never have replayed).
+    #[test]
+    fn a_rejected_level_is_never_proposed_again() {
+        let levels: Vec<Vec<f32>> = (0..10).map(|i| vec![0.0, 0.4 * i as f32]).collect();
+        let config = PlrConfig {
+            levels: Some(levels.clone()),
+            ..Default::default()
+        };
+        let mut t = config.teacher(&env(), 4).unwrap();
+        let wall = levels[3].clone();
+        let mut after = vec![];
+        for step in 0..300 {
+            let task = t.propose();
+            let x = goal(&task);
+            if x == wall {
+                assert_eq!(t.infeasible_levels(), 0, "proposed again at step {step}");
+                t.task_rejected(&task);
+                continue;
+            }
+            after.push(x);
+            let o = EpisodeOutcome {
+                episode_return: (step % 7) as f32,
+                ..Default::default()
+            };
+            t.observe(&task, &o);
+        }
+        assert_eq!(t.infeasible_levels(), 1);
+        let distinct: std::collections::HashSet<String> =
+            after.iter().map(|x| format!("{x:?}")).collect();
+        assert_eq!(distinct.len(), 9, "every feasible level visited");
+        assert!(after.len() >= 299, "replays happen");
+        // All levels rejected: proposals stay in the level set, no panic.
+        let mut t = config.teacher(&env(), 4).unwrap();
+        for _ in 0..50 {
+            let task = t.propose();
+            assert!(levels.contains(&goal(&task)));
+            t.task_rejected(&task);
+        }
+        assert_eq!(t.infeasible_levels(), 10);
     }
 
     /// Ten levels; level 3's return swings (a large, lasting return deviation), the others'
@@ -425,7 +567,7 @@ mod tests {
         let mut swing = false;
         for step in 0..1000 {
             let task = t.propose();
-            let x = part(&task, TaskTarget::Goal);
+            let x = goal(&task);
             let i = levels.iter().position(|l| *l == x).unwrap();
             if step >= 200 {
                 counts[i] += 1;

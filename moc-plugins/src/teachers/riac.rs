@@ -5,7 +5,7 @@
 //! observed (task, reward) is added to each region containing the task (each region keeps its
 //! last `max_region_size + 1`). When a leaf holds more than `max_region_size` pairs it is split:
 //! `n_split_attempts` random (dimension, threshold) cuts, each redrawn until both halves hold at
-//! least a quarter of the pairs, and the valid cut (no side narrower than
+//! least `min_region_size` pairs (default `max_region_size / 20`), and the valid cut (no side narrower than
 //! `min_dims_range_ratio` of the box) with the largest `|ALP_1 - ALP_2|` is kept; if none is
 //! valid, the oldest `discard_ratio` of the leaf's pairs are dropped. A region's ALP is
 //! `|mean(first half) - mean(second half)|` of its last `alp_window` rewards.
@@ -15,6 +15,13 @@
 //! probability `random_task_ratio` a uniform task; otherwise uniform inside a region chosen in
 //! proportion to ALP (uniformly when every ALP is 0). Regions are all tree nodes unless
 //! `sampling_in_leaves_only`.
+//!
+//! A task the env rejects is no outcome and RIAC does nothing with it (the reference never
+//! meets one): rejected tasks neither fill regions nor change ALPs.
+//!
+//! Defaults: TeachMyAgent's `RIAC` constructor, the settings of Portelas et al. 2019's RIAC
+//! baseline (its benchmark runs used 150, 75 and 0.1 for `max_region_size`, `nb_split_attempts`
+//! and `min_dims_range_ratio`).
 //!
 //! Differences from TeachMyAgent: children of a split take the ALP of the best cut (TeachMyAgent
 //! takes the last attempt's), the split score is `|ALP_1 - ALP_2|` (TeachMyAgent's
@@ -34,7 +41,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{RewardSignal, bounded_space, check_unit, from_unit01, std_normal, to_unit01};
 
-/// Config of the `riac` teacher; defaults are TeachMyAgent's.
+/// Config of the `riac` teacher; defaults are TeachMyAgent's `RIAC` constructor's (Portelas et
+/// al. 2019's RIAC baseline).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RiacConfig {
@@ -46,6 +54,9 @@ pub struct RiacConfig {
     pub alp_window: Option<usize>,
     /// Random cuts tried per split (50).
     pub n_split_attempts: usize,
+    /// Pairs each half of a cut must hold (default none: `max_region_size / 20`, TeachMyAgent's
+    /// `min_region_size`).
+    pub min_region_size: Option<f64>,
     /// Sample only leaves rather than every node (false).
     pub sampling_in_leaves_only: bool,
     /// Narrowest allowed side of a region, as a fraction of the box (1/6).
@@ -71,6 +82,7 @@ impl Default for RiacConfig {
             max_region_size: 200,
             alp_window: None,
             n_split_attempts: 50,
+            min_region_size: None,
             sampling_in_leaves_only: false,
             min_dims_range_ratio: 1.0 / 6.0,
             discard_ratio: 0.25,
@@ -91,6 +103,14 @@ impl RiacConfig {
             return Err(MocError::invalid(
                 "teacher `riac`: max_region_size must be at least 4",
             ));
+        }
+        if let Some(m) = self.min_region_size
+            && !(m.is_finite() && m >= 0.0 && m <= self.max_region_size as f64 / 2.0)
+        {
+            return Err(MocError::invalid(format!(
+                "teacher `riac`: min_region_size = {m} must lie in [0, max_region_size / 2 = {}]",
+                self.max_region_size as f64 / 2.0
+            )));
         }
         if self.alp_window == Some(0) {
             return Err(MocError::invalid("teacher `riac`: alp_window must be >= 1"));
@@ -281,7 +301,10 @@ impl RiacTeacher {
     /// Tries to split region `j`; true on success.
     fn split(&mut self, j: usize) -> bool {
         let d = self.space.dim();
-        let quarter = self.config.max_region_size as f64 / 4.0;
+        let min_len = self
+            .config
+            .min_region_size
+            .unwrap_or(self.config.max_region_size as f64 / 20.0);
         let min_range = self.config.min_dims_range_ratio;
         let window = self.window();
         let s = &mut self.state;
@@ -294,7 +317,7 @@ impl RiacTeacher {
                 let thr = reg.low[dim] + s.rng.random::<f64>() * (reg.high[dim] - reg.low[dim]);
                 let n1 = reg.tasks.iter().filter(|t| t[dim] <= thr).count();
                 let n2 = reg.tasks.len() - n1;
-                if n1 as f64 >= quarter && n2 as f64 >= quarter {
+                if n1 as f64 >= min_len && n2 as f64 >= min_len {
                     found = Some((dim, thr));
                     break;
                 }
@@ -452,23 +475,26 @@ impl Teacher for RiacTeacher {
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{check_contract, env, learnable_quarter};
+    use moc_api::testkit::teacher::{
+        TeacherCheck, check_teacher, learnable_quarter, synthetic_env as env,
+    };
+
     use super::*;
 
     #[test]
-    fn riac_contract_bounds_seeds_and_checkpoint() {
+    fn riac_passes_the_teacher_contract() {
         let small = RiacConfig {
             max_region_size: 40,
             ..Default::default()
         };
-        check_contract(&small, TaskTarget::Goal, 300);
+        check_teacher(&small, &TeacherCheck::goal(300)).unwrap();
         let start = RiacConfig {
             target: TaskTarget::InitialState,
             max_region_size: 30,
             sampling_in_leaves_only: true,
             ..Default::default()
         };
-        check_contract(&start, TaskTarget::InitialState, 300);
+        check_teacher(&start, &TeacherCheck::initial_state(300)).unwrap();
     }
 
     #[test]
@@ -479,10 +505,49 @@ mod tests {
         assert_eq!(alp(&[1.0, 5.0].into_iter().collect(), 10), 0.0);
     }
 
+    /// A learning strip holding 16 of 201 pairs (x in [0.84, 1], rewards rising) next to 185
+    /// flat ones (x < 0.8): the best cut isolates the strip, which the old quarter rule
+    /// (>= 50 pairs per half) forbade; `max_region_size / 20` = 10 allows it.
+    #[test]
+    fn a_split_can_carve_out_a_small_learning_region() {
+        let config = RiacConfig {
+            n_split_attempts: 500,
+            ..Default::default()
+        };
+        let mut t = config.teacher(&env(), 1).unwrap();
+        let space = env().goal.unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for i in 0..201 {
+            let (u0, r) = if i % 12 == 5 && i / 12 < 16 {
+                (0.84 + 0.16 * rng.random::<f64>(), i as f64 / 200.0)
+            } else {
+                (0.8 * rng.random::<f64>(), 0.0)
+            };
+            let x = from_unit01(&space, &[u0, rng.random::<f64>()]);
+            let o = EpisodeOutcome {
+                episode_return: r as f32,
+                ..Default::default()
+            };
+            t.observe(&TaskTarget::Goal.task(x), &o);
+        }
+        let regions = t.regions();
+        assert_eq!(regions.len(), 3, "one split");
+        let smallest = regions[1..].iter().map(|r| r.rewards.len()).min().unwrap();
+        assert!(
+            (10..50).contains(&smallest),
+            "smallest child holds {smallest} pairs"
+        );
+        let strip = regions[1..]
+            .iter()
+            .find(|r| r.rewards.len() == smallest)
+            .unwrap();
+        assert!(strip.low[0] >= 0.8 && strip.alp > 0.0, "{strip:?}");
+    }
+
     #[test]
     fn riac_splits_and_concentrates_on_the_progressing_quarter() {
         let mut t = RiacConfig::default().teacher(&env(), 3).unwrap();
-        let (share, uniform) = learnable_quarter(&mut t, 2000);
+        let (share, uniform) = learnable_quarter(&mut t, 2000).unwrap();
         let n = t.regions().len();
         println!(
             "riac: {n} regions, {:.1}% of proposals in the learnable quarter after 2000 \
