@@ -1,142 +1,97 @@
-//! Integration tests: the baseline teachers on synthetic students (no simulator).
+//! Integration tests of the baseline teachers: the contract of every built-in teacher
+//! (`moc_api::testkit::teacher::check_teacher`), honest outcomes through the real trainer,
+//! behaviour on synthetic students, and the measurements of `docs/teachers.md`.
+
+use std::collections::BTreeMap;
+use std::sync::Mutex;
 
 use moc_api::rand::{Rng, SeedableRng};
 use moc_api::rand_chacha::ChaCha8Rng;
 use moc_api::registry::typed_config;
-use moc_api::{
-    BoxSpace, EnvSpec, EpisodeOutcome, PluginKind, TaskSpec, TaskTarget, Teacher, TeacherConfig,
-    TeacherInit,
+use moc_api::testkit::teacher::{
+    TeacherCheck, build_teacher, bump, check_teacher, degenerate_env, learnable_quarter,
+    synthetic_env, synthetic_env_1d,
 };
+use moc_api::{EpisodeOutcome, PluginKind, TaskSpec, Teacher, TeacherConfig, TeacherInit};
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-/// A 2-D env whose goal box is `[-1, 1] x [0, 4]` and whose start box is `[-2, 2] x [-1, 1]`.
-fn env() -> EnvSpec {
-    EnvSpec {
-        name: "synthetic".into(),
-        observation: BoxSpace::unbounded(4),
-        action: BoxSpace::uniform(2, -1.0, 1.0),
-        goal: Some(BoxSpace::new(vec![-1.0, 0.0], vec![1.0, 4.0]).unwrap()),
-        initial_state: Some(BoxSpace::new(vec![-2.0, -1.0], vec![2.0, 1.0]).unwrap()),
-        episode_length: 10,
-        layout: None,
-    }
-}
-
 fn config(spec: serde_json::Value) -> Box<dyn TeacherConfig> {
-    moc_plugins::link();
+    moc_host::link_builtin_plugins();
     typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &spec).expect("teacher config")
 }
 
-fn build(spec: serde_json::Value, seed: u64) -> Box<dyn Teacher> {
-    config(spec)
-        .build(&TeacherInit::new(env(), seed))
-        .expect("teacher builds")
+/// A CI-sized GAN: the default networks, 20 labelled goals per update, 20 iterations.
+fn ci_gan(kind: &str) -> serde_json::Value {
+    json!({"type": kind, "update_size": 20, "n_iterations": 20})
 }
 
-/// The task vector of the teacher's target.
-fn part(task: &TaskSpec, target: TaskTarget) -> Vec<f32> {
-    target.get(task).expect("task sets the target").to_vec()
-}
-
-/// A deterministic synthetic outcome: success probability a smooth bump of the normalised task.
-fn outcome(x: &[f32], space: &BoxSpace, rng: &mut ChaCha8Rng) -> EpisodeOutcome {
-    let u = space.to_unit(x);
-    let r2: f32 = u.iter().map(|v| v * v).sum();
-    let p = (-r2 / (2.0 * 0.4 * 0.4)).exp();
-    let success = rng.random::<f32>() < p;
-    EpisodeOutcome {
-        episode_return: p + 0.05 * rng.random::<f32>(),
-        fractional_success: p,
-        success,
-        length: 10,
-        ..Default::default()
-    }
-}
-
-/// Runs `n` propose/observe rounds, returning the proposed vectors.
-fn run(
-    teacher: &mut dyn Teacher,
-    target: TaskTarget,
-    n: usize,
-    rng: &mut ChaCha8Rng,
-) -> Vec<Vec<f32>> {
-    let e = env();
-    let space = target.space(&e).unwrap().clone();
-    (0..n)
-        .map(|_| {
-            let task = teacher.propose();
-            let x = part(&task, target);
-            let o = outcome(&x, &space, rng);
-            teacher.observe(&task, &o);
-            x
-        })
-        .collect()
-}
-
-/// Small-but-real configs of every teacher, so each reaches its fitted phase within the test.
-fn all_teachers() -> Vec<(serde_json::Value, TaskTarget, usize)> {
+/// Every built-in teacher with configs that reach their fitted phase within `episodes`
+/// rounds, and whether its proposals depend on the seed.
+fn all_teachers() -> Vec<(serde_json::Value, TeacherCheck)> {
+    let goal = TeacherCheck::goal;
+    let start = TeacherCheck::initial_state;
     vec![
-        (json!({"type": "random"}), TaskTarget::Goal, 200),
+        (json!({"type": "random"}), goal(200)),
         (
             json!({"type": "random", "target": "initial-state"}),
-            TaskTarget::InitialState,
-            200,
+            start(200),
         ),
+        // A fixed task is tied to its env's dimension: checked once per shape.
         (
             json!({"type": "fixed", "task": [0.5, 3.0]}),
-            TaskTarget::Goal,
-            20,
+            goal(20).seed_insensitive().on_env(synthetic_env()),
+        ),
+        (
+            json!({"type": "fixed", "task": [1.5]}),
+            goal(20).seed_insensitive().on_env(synthetic_env_1d()),
+        ),
+        (
+            json!({"type": "fixed", "task": [0.5, 0.25]}),
+            goal(20).seed_insensitive().on_env(degenerate_env()),
         ),
         (
             json!({"type": "alp-gmm", "fit_rate": 60, "k_max": 4}),
-            TaskTarget::Goal,
-            300,
+            goal(300),
         ),
+        (
+            json!({"type": "covar-gmm", "fit_rate": 60, "k_max": 4}),
+            goal(300),
+        ),
+        (json!({"type": "riac", "max_region_size": 40}), goal(300)),
+        (
+            json!({"type": "adr", "threshold_low": 0.2, "threshold_high": 0.8, "queue_len": 3}),
+            goal(300),
+        ),
+        (json!({"type": "plr", "n_levels": 30}), goal(200)),
+        (ci_gan("goal-gan"), goal(100)),
+        (ci_gan("initial-gan"), start(100)),
     ]
 }
 
 #[test]
-fn proposals_inside_bounds_same_seed_same_sequence_and_checkpoints_resume() {
-    for (spec, target, n) in all_teachers() {
-        let e = env();
-        let space = target.space(&e).unwrap().clone();
-        let mut a = build(spec.clone(), 7);
-        let mut b = build(spec.clone(), 7);
-        let mut c = build(spec.clone(), 8);
-        let sa = run(a.as_mut(), target, n, &mut ChaCha8Rng::seed_from_u64(1));
-        let sb = run(b.as_mut(), target, n, &mut ChaCha8Rng::seed_from_u64(1));
-        let sc = run(c.as_mut(), target, n, &mut ChaCha8Rng::seed_from_u64(1));
-        for x in &sa {
-            assert!(
-                space.contains(x),
-                "{spec}: proposal {x:?} outside {space:?}"
-            );
+fn every_built_in_teacher_passes_the_contract_check() {
+    let mut checked = std::collections::BTreeSet::new();
+    for (spec, check) in all_teachers() {
+        check_teacher(config(spec.clone()).as_ref(), &check).unwrap_or_else(|e| panic!("{e}"));
+        checked.insert(spec["type"].as_str().unwrap().to_string());
+    }
+    // A new teacher cannot skip the check (this file's own `test/spy` aside).
+    for name in moc_api::registry::names(PluginKind::Teacher) {
+        if name.starts_with("test/") {
+            continue;
         }
-        assert_eq!(sa, sb, "{spec}: same seed, different sequence");
-        if spec["type"] != "fixed" {
-            assert_ne!(sa, sc, "{spec}: different seeds, same sequence");
-        }
-
-        // Checkpoint mid-run (through JSON text, as a file would), restore into a fresh teacher,
-        // continue both: identical continuations.
-        let mut student = ChaCha8Rng::seed_from_u64(2);
-        let mut orig = build(spec.clone(), 11);
-        run(orig.as_mut(), target, n / 2 + 3, &mut student);
-        let text = serde_json::to_string(&orig.save().unwrap()).unwrap();
-        let mut restored = build(spec.clone(), 999);
-        restored.load(serde_json::from_str(&text).unwrap()).unwrap();
-        let mut s1 = student.clone();
-        let mut s2 = student.clone();
-        let c1 = run(orig.as_mut(), target, n, &mut s1);
-        let c2 = run(restored.as_mut(), target, n, &mut s2);
-        assert_eq!(c1, c2, "{spec}: restored checkpoint diverged");
+        assert!(
+            checked.contains(&name),
+            "teacher `{name}` is not contract-checked"
+        );
     }
 }
 
 #[test]
 fn fixed_rejects_a_task_outside_the_box_naming_field_and_bounds() {
     let err = match config(json!({"type": "fixed", "task": [0.0, 5.0]}))
-        .build(&TeacherInit::new(env(), 0))
+        .build(&TeacherInit::new(synthetic_env(), 0))
     {
         Ok(_) => panic!("a task outside the box must be rejected"),
         Err(e) => e.to_string(),
@@ -144,7 +99,7 @@ fn fixed_rejects_a_task_outside_the_box_naming_field_and_bounds() {
     assert!(err.contains("task[1]") && err.contains("[0, 4]"), "{err}");
     assert!(
         config(json!({"type": "fixed", "task": [0.0]}))
-            .build(&TeacherInit::new(env(), 0))
+            .build(&TeacherInit::new(synthetic_env(), 0))
             .is_err()
     );
     let unknown = typed_config::<dyn TeacherConfig>(
@@ -154,46 +109,175 @@ fn fixed_rejects_a_task_outside_the_box_naming_field_and_bounds() {
     assert!(unknown.is_err());
 }
 
-/// Competence grows only inside the sub-box `[0, 1] x [2, 4]` (a quarter of the goal box):
-/// the reward there is the number of episodes practised inside so far / 2000 (plus noise);
-/// outside it stays 0.
+// ------------------------------------------------------------------------------------------
+// Honest outcomes through the real trainer
+// ------------------------------------------------------------------------------------------
+
+/// What a [`Spy`] saw.
+#[derive(Clone, Debug, Default)]
+struct SpyLog {
+    proposed: Vec<TaskSpec>,
+    rejected: Vec<TaskSpec>,
+    observed: Vec<(TaskSpec, EpisodeOutcome)>,
+}
+
+static SPY_LOGS: Mutex<BTreeMap<String, SpyLog>> = Mutex::new(BTreeMap::new());
+
+/// `test/spy`: wraps the teacher `inner`, forwarding every call and logging it under `log`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct SpyConfig {
+    inner: serde_json::Value,
+    log: String,
+}
+
+#[typetag::serde(name = "test/spy")]
+impl TeacherConfig for SpyConfig {
+    fn build(&self, init: &TeacherInit) -> moc_api::Result<Box<dyn Teacher>> {
+        let inner = typed_config::<dyn TeacherConfig>(PluginKind::Teacher, &self.inner)?;
+        SPY_LOGS
+            .lock()
+            .unwrap()
+            .insert(self.log.clone(), SpyLog::default());
+        Ok(Box::new(Spy {
+            inner: inner.build(init)?,
+            log: self.log.clone(),
+        }))
+    }
+}
+
+moc_api::register_plugin!(
+    Teacher,
+    "test/spy",
+    SpyConfig,
+    "integration test: logs what a wrapped teacher is told"
+);
+
+struct Spy {
+    inner: Box<dyn Teacher>,
+    log: String,
+}
+
+impl Spy {
+    fn record(&self, f: impl FnOnce(&mut SpyLog)) {
+        f(SPY_LOGS
+            .lock()
+            .unwrap()
+            .get_mut(&self.log)
+            .expect("spy log"));
+    }
+}
+
+impl Teacher for Spy {
+    fn propose(&mut self) -> TaskSpec {
+        let task = self.inner.propose();
+        self.record(|l| l.proposed.push(task.clone()));
+        task
+    }
+
+    fn observe(&mut self, task: &TaskSpec, outcome: &EpisodeOutcome) {
+        self.record(|l| l.observed.push((task.clone(), outcome.clone())));
+        self.inner.observe(task, outcome);
+    }
+
+    fn task_rejected(&mut self, task: &TaskSpec) {
+        self.record(|l| l.rejected.push(task.clone()));
+        self.inner.task_rejected(task);
+    }
+
+    fn save(&self) -> moc_api::Result<serde_json::Value> {
+        self.inner.save()
+    }
+
+    fn load(&mut self, state: serde_json::Value) -> moc_api::Result<()> {
+        self.inner.load(state)
+    }
+}
+
+/// Trains the fake agent in the U-maze (goals inside the bar are rejected at reset) with a
+/// spied teacher: every proposal inside the wall reaches the teacher as `task_rejected` and
+/// never as an outcome; every outcome is a real episode (length > 0) on a free goal; and
+/// every finished episode is observed once.
+#[test]
+fn a_teacher_never_observes_a_rejected_task_as_an_outcome() {
+    use moc_envs::point_maze::{PointMaze, PointMazeConfig};
+    let maze = PointMaze::new(PointMazeConfig::default()).unwrap();
+    let inners = [
+        json!({"type": "random"}),
+        json!({"type": "plr", "n_levels": 40}),
+        json!({"type": "adr", "threshold_low": 0.2, "threshold_high": 0.8}),
+        json!({"type": "goal-gan", "update_size": 10, "n_iterations": 5}),
+        json!({"type": "alp-gmm", "fit_rate": 30}),
+    ];
+    for (k, inner) in inners.iter().enumerate() {
+        let log = format!("maze-{k}");
+        moc_host::link_builtin_plugins();
+        let spec = moc_host::train::RunSpec {
+            env: json!({"type": "point-maze", "episode_length": 20}),
+            agent: json!({"type": "testkit/fake-agent"}),
+            curriculum: None,
+            teacher: Some(json!({"type": "test/spy", "inner": inner, "log": log})),
+            budget: 4000,
+            seed: 3,
+            n_envs: 2,
+            eval_every: 0,
+            eval_episodes: 0,
+            checkpoint_every: 0,
+        };
+        let summary =
+            moc_host::train::train(&spec, None, &mut moc_host::train::NoObserver).unwrap();
+        let l = SPY_LOGS.lock().unwrap()[&log].clone();
+        let free = |t: &TaskSpec| {
+            let g = t.goal.as_ref().expect("a goal teacher");
+            maze.is_free([g[0], g[1]])
+        };
+        println!(
+            "{inner}: {} proposals, {} rejected, {} observed, {} episodes",
+            l.proposed.len(),
+            l.rejected.len(),
+            l.observed.len(),
+            summary.episodes
+        );
+        assert!(
+            l.rejected.iter().all(|t| !free(t)),
+            "{inner}: a free goal rejected"
+        );
+        for (t, o) in &l.observed {
+            assert!(free(t), "{inner}: observed a goal inside the wall: {t:?}");
+            assert!(
+                !l.rejected.contains(t),
+                "{inner}: observed a rejected task {t:?}"
+            );
+            assert!(o.length > 0, "{inner}: a zero-length outcome {o:?}");
+        }
+        assert_eq!(l.observed.len() as u64, summary.episodes, "{inner}");
+        if k == 0 {
+            // Uniform goals: about 22% fall inside the bar.
+            assert!(
+                l.rejected.len() * 10 > l.proposed.len(),
+                "{inner}: too few rejections"
+            );
+        }
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Synthetic students
+// ------------------------------------------------------------------------------------------
+
+/// Competence grows only inside the sub-box `[0, 1] x [2, 4]` (a quarter of the goal box).
 #[test]
 fn alp_gmm_concentrates_on_the_learnable_quarter() {
-    let e = env();
-    let space = e.goal.clone().unwrap();
-    let inside = |x: &[f32]| x[0] >= 0.0 && x[1] >= 2.0;
-    let mut teacher = build(json!({"type": "alp-gmm"}), 3);
-    let mut noise = ChaCha8Rng::seed_from_u64(4);
-    let mut practised = 0usize;
-    for _ in 0..2000 {
-        let task = teacher.propose();
-        let x = part(&task, TaskTarget::Goal);
-        assert!(space.contains(&x));
-        let r = if inside(&x) {
-            practised += 1;
-            (practised as f32 / 2000.0).min(1.0) + 0.01 * noise.random::<f32>()
-        } else {
-            0.0
-        };
-        teacher.observe(
-            &task,
-            &EpisodeOutcome {
-                episode_return: r,
-                ..Default::default()
-            },
-        );
-    }
-    let n = 2000;
-    let share = (0..n)
-        .filter(|_| inside(&part(&teacher.propose(), TaskTarget::Goal)))
-        .count() as f64
-        / n as f64;
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let random_share = (0..n).filter(|_| inside(&space.sample(&mut rng))).count() as f64 / n as f64;
+    let mut teacher = build_teacher(
+        config(json!({"type": "alp-gmm"})).as_ref(),
+        &synthetic_env(),
+        3,
+    )
+    .unwrap();
+    let (share, uniform) = learnable_quarter(teacher.as_mut(), 2000).unwrap();
     println!(
         "alp-gmm: {:.1}% of proposals in the learnable quarter after 2000 episodes (uniform: {:.1}%)",
         100.0 * share,
-        100.0 * random_share
+        100.0 * uniform
     );
     assert!(share >= 0.60, "alp-gmm share {share}");
 }
@@ -227,22 +311,15 @@ fn aic_picks_three_components_on_three_separated_gaussians() {
     assert_eq!(best.k(), 3, "AIC scores {scores:?}");
 }
 
-/// Success probability of a goal: a smooth bump `exp(-|u|^2 / (2 * 0.4^2))` of the goal mapped
-/// to `[-1, 1]^2`; its band [0.25, 0.75] is an annulus covering ~28% of the box.
-fn success_prob(space: &BoxSpace, x: &[f32]) -> f64 {
-    let u = space.to_unit(x);
-    let r2: f32 = u.iter().map(|v| v * v).sum();
-    (-(r2 as f64) / (2.0 * 0.4 * 0.4)).exp()
-}
-
-/// Trains a GAN teacher on the synthetic success map until `updates` GAN updates are done;
-/// returns the share of its next 1000 proposals whose success probability is in [0.25, 0.75],
-/// and the uniform share.
-fn gan_band_share(spec: serde_json::Value, updates: usize) -> (f64, f64) {
-    let e = env();
-    let space = e.goal.clone().unwrap();
+/// Trains a GAN teacher on the bump success map of [`bump`] (band [0.25, 0.75]: an annulus
+/// covering ~28% of the box) until `updates` GAN updates are done; returns the share of its next
+/// 1000 proposals with success probability in the band, the uniform share, and the share of the
+/// band's cells (a 20 x 20 grid) the proposals reach (coverage, against mode collapse).
+fn gan_band_share(spec: serde_json::Value, updates: usize) -> (f64, f64, f64) {
+    let env = synthetic_env();
+    let space = env.goal.clone().unwrap();
     let config = config(spec.clone());
-    let mut teacher = config.build(&TeacherInit::new(e.clone(), 21)).unwrap();
+    let mut teacher = build_teacher(config.as_ref(), &env, 21).unwrap();
     let settings: serde_json::Value = serde_json::to_value(&config).unwrap();
     let per_update = settings["update_size"].as_u64().unwrap() as usize
         * settings["n_rollouts"].as_u64().unwrap() as usize;
@@ -250,39 +327,58 @@ fn gan_band_share(spec: serde_json::Value, updates: usize) -> (f64, f64) {
     let start = std::time::Instant::now();
     for _ in 0..updates * per_update {
         let task = teacher.propose();
-        let x = part(&task, TaskTarget::Goal);
-        let success = rng.random::<f64>() < success_prob(&space, &x);
+        let x = task.goal.clone().unwrap();
+        let success = rng.random::<f32>() < bump(&x, &space);
         teacher.observe(
             &task,
             &EpisodeOutcome {
                 success,
+                length: 10,
                 ..Default::default()
             },
         );
     }
-    let in_band = |x: &[f32]| (0.25..=0.75).contains(&success_prob(&space, x));
+    let in_band = |x: &[f32]| (0.25..=0.75).contains(&bump(x, &space));
+    let cell = |x: &[f32]| {
+        let u = space.to_unit(x);
+        let c = |v: f32| (((v + 1.0) * 10.0) as usize).min(19);
+        c(u[0]) * 20 + c(u[1])
+    };
+    let band_cells: std::collections::HashSet<usize> = (0..400)
+        .filter(|c| {
+            let u = [(c / 20) as f32 / 10.0 - 0.95, (c % 20) as f32 / 10.0 - 0.95];
+            in_band(&space.from_unit(&u))
+        })
+        .collect();
     let n = 1000;
-    let share = (0..n)
-        .filter(|_| in_band(&part(&teacher.propose(), TaskTarget::Goal)))
-        .count() as f64
-        / n as f64;
+    let proposals: Vec<Vec<f32>> = (0..n).map(|_| teacher.propose().goal.unwrap()).collect();
+    let share = proposals.iter().filter(|x| in_band(x)).count() as f64 / n as f64;
+    let reached: std::collections::HashSet<usize> = proposals
+        .iter()
+        .map(|x| cell(x))
+        .filter(|c| band_cells.contains(c))
+        .collect();
+    let coverage = reached.len() as f64 / band_cells.len() as f64;
     let uniform = (0..n).filter(|_| in_band(&space.sample(&mut rng))).count() as f64 / n as f64;
     println!(
-        "{spec}: {updates} updates in {:.1} s: {:.1}% of proposals with success prob in [0.25, 0.75] (uniform: {:.1}%)",
+        "{spec}: {updates} updates in {:.1} s: {:.1}% of proposals with success prob in [0.25, 0.75] \
+         (uniform: {:.1}%), {:.1}% of the band's cells reached",
         start.elapsed().as_secs_f64(),
         100.0 * share,
-        100.0 * uniform
+        100.0 * uniform,
+        100.0 * coverage
     );
-    (share, uniform)
+    (share, uniform, coverage)
 }
 
 /// CI-sized: default nets, batch and update size, fewer iterations per update.
 #[test]
 fn goal_gan_generates_goals_of_intermediate_difficulty() {
-    let (share, uniform) = gan_band_share(json!({"type": "goal-gan", "n_iterations": 100}), 10);
+    let (share, uniform, coverage) =
+        gan_band_share(json!({"type": "goal-gan", "n_iterations": 100}), 10);
     assert!(
-        share >= 0.5 && share > uniform,
-        "goal-gan share {share} (uniform {uniform})"
+        share >= 0.5 && share > uniform && coverage >= 0.1,
+        "goal-gan share {share} (uniform {uniform}), coverage {coverage}"
     );
 }
 
@@ -290,10 +386,10 @@ fn goal_gan_generates_goals_of_intermediate_difficulty() {
 #[test]
 #[ignore = "full defaults: about a minute; run with --ignored"]
 fn goal_gan_full_defaults_generate_goals_of_intermediate_difficulty() {
-    let (share, uniform) = gan_band_share(json!({"type": "goal-gan"}), 20);
+    let (share, uniform, coverage) = gan_band_share(json!({"type": "goal-gan"}), 20);
     assert!(
-        share >= 0.5 && share > uniform,
-        "goal-gan share {share} (uniform {uniform})"
+        share >= 0.5 && share > uniform && coverage >= 0.1,
+        "goal-gan share {share} (uniform {uniform}), coverage {coverage}"
     );
 }
 
@@ -456,7 +552,7 @@ fn point_maze_toy_measurements() {
         json!({"type": "alp-gmm"}),
         json!({"type": "riac"}),
         json!({"type": "covar-gmm"}),
-        json!({"type": "adr"}),
+        json!({"type": "adr", "threshold_low": 0.2, "threshold_high": 0.8}),
         json!({"type": "plr"}),
         json!({"type": "goal-gan"}),
     ];
@@ -484,7 +580,10 @@ fn point_maze_toy_measurements() {
 #[ignore = "measurement for docs/teachers.md; run with --ignored --nocapture"]
 fn adr_start_point_measurement() {
     let stuck = (0..50)
-        .filter(|s| maze_toy(&json!({"type": "adr"}), *s, 200).all_rejected)
+        .filter(|s| {
+            let adr = json!({"type": "adr", "threshold_low": 0.2, "threshold_high": 0.8});
+            maze_toy(&adr, *s, 200).all_rejected
+        })
         .count();
     println!("adr: {stuck}/50 seeds with every proposal rejected in the U-maze");
 }

@@ -10,8 +10,8 @@
 //! - `save` -> JSON text -> `load` into a teacher built with another seed is exact: the restored
 //!   teacher saves the same JSON and continues with the same proposals;
 //! - no panic on degenerate input: no data yet, all-equal outcomes, every proposal rejected,
-//!   outcomes of tasks it never proposed (the trainer's fallback task), a 1-D task box, a box
-//!   with a zero-width dimension.
+//!   outcomes of tasks it never proposed (the trainer's fallback task), a 1-D task box
+//!   ([`synthetic_env_1d`]), a box with a zero-width dimension ([`degenerate_env`]).
 //!
 //! [`check_teacher_ops`] runs one explicit sequence of [`TeacherOp`]s (proposals, outcomes,
 //! rejections, checkpoint round trips) and checks the same invariants after each: a property
@@ -226,9 +226,11 @@ pub struct TeacherCheck {
     pub episodes: usize,
     /// Whether proposals depend on the seed (false for a teacher that ignores it, e.g. `fixed`).
     pub seed_sensitive: bool,
-    /// The env of the main checks (default [`synthetic_env`]); the degenerate checks also use
-    /// [`synthetic_env_1d`] and [`degenerate_env`].
+    /// The env of the main checks (default [`synthetic_env`]).
     pub env: EnvSpec,
+    /// Envs of the degenerate-box checks (default [`synthetic_env_1d`] and [`degenerate_env`];
+    /// empty for a config tied to the main env's dimension, e.g. a fixed task).
+    pub degenerate_envs: Vec<EnvSpec>,
 }
 
 impl TeacherCheck {
@@ -239,6 +241,7 @@ impl TeacherCheck {
             episodes,
             seed_sensitive: true,
             env: synthetic_env(),
+            degenerate_envs: vec![synthetic_env_1d(), degenerate_env()],
         }
     }
 
@@ -253,6 +256,14 @@ impl TeacherCheck {
     /// The same checks for a teacher that ignores its seed.
     pub fn seed_insensitive(mut self) -> Self {
         self.seed_sensitive = false;
+        self
+    }
+
+    /// The same checks on `env`, without degenerate boxes (for a config tied to `env`'s
+    /// dimension; check it once per shape instead).
+    pub fn on_env(mut self, env: EnvSpec) -> Self {
+        self.env = env;
+        self.degenerate_envs.clear();
         self
     }
 }
@@ -405,14 +416,12 @@ pub fn check_teacher(config: &dyn TeacherConfig, check: &TeacherCheck) -> Result
         }
         Ok(())
     })?;
-    for (what, degenerate) in [
-        ("a 1-D task box", synthetic_env_1d()),
-        ("a box with a zero-width dimension", degenerate_env()),
-    ] {
-        no_panic(&tag(what), || {
-            let mut t = build(&degenerate, 5)?;
-            run(t.as_mut(), &degenerate, target, n, &mut student())?;
-            round_trip(t.as_ref(), config, &degenerate, 6).map(drop)
+    for degenerate in &check.degenerate_envs {
+        let what = format!("degenerate box ({})", degenerate.name);
+        no_panic(&tag(&what), || {
+            let mut t = build(degenerate, 5)?;
+            run(t.as_mut(), degenerate, target, n, &mut student())?;
+            round_trip(t.as_ref(), config, degenerate, 6).map(drop)
         })?;
     }
     Ok(())
@@ -674,7 +683,7 @@ mod tests {
             (Flaw::LoadDropsState, "not exact"),
             (Flaw::PanicsOnEqualRewards, "all-zero outcomes: panicked"),
             (Flaw::PanicsOnForeignTask, "never proposed: panicked"),
-            (Flaw::PanicsIn1d, "1-D task box: panicked"),
+            (Flaw::PanicsIn1d, "(testkit/synthetic-1d): panicked"),
             (Flaw::WrongTarget, "does not set its Goal"),
         ];
         for (flaw, expected) in cases {

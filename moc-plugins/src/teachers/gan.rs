@@ -15,13 +15,13 @@
 //! Optimiser: TensorFlow 1's `RMSPropOptimizer(0.001)` written out ([`TfRmsProp`]): decay 0.9,
 //! no momentum, epsilon 1e-10 inside the square root, and the mean-square slot initialised to
 //! ones (burn's RMSProp starts it at zero, which makes the first steps ~3x the learning rate).
+//! The slots are kept per layer here rather than in burn's `ModuleOptimizer`, whose saved bytes
+//! follow a hash map's order and so differ between two saves of the same state.
 //! Every parameter and every noise draw comes from the teacher's seeded RNG.
 
 use burn::module::{Module, Param, ParamId};
 use burn::nn::Linear;
-use burn::optim::{
-    GradientsParams, LearningRate, ModuleOptimizer, Optimizer, RecordState, StateSink, StateSource,
-};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::{leaky_relu, relu, tanh};
 use moc_api::backend::{Device, Tensor, device, seeded_linear_with_bound, tensor2, to_vec};
 use moc_api::{MocError, Result};
@@ -113,71 +113,114 @@ pub struct Gan {
     device: Device,
     generator: Generator,
     discriminator: Discriminator,
-    opt_g: ModuleOptimizer,
-    opt_d: ModuleOptimizer,
+    opt_g: TfRmsProp,
+    opt_d: TfRmsProp,
 }
 
-/// TensorFlow 1's `tf.train.RMSPropOptimizer` without momentum:
-/// `ms <- decay ms + (1 - decay) g^2` (with `ms` initially 1), `theta <- theta - lr g / sqrt(ms + eps)`.
+/// TensorFlow 1's `tf.train.RMSPropOptimizer` without momentum, for one net of three layers:
+/// `ms <- decay ms + (1 - decay) g^2` (with `ms` initially 1),
+/// `theta <- theta - lr g / sqrt(ms + eps)`.
 #[derive(Clone, Debug)]
 pub struct TfRmsProp {
     decay: f32,
     epsilon: f32,
+    /// Mean-square slots (weight, bias) of each layer; `None` until its first step.
+    slots: Vec<Option<(Tensor<2>, Tensor<1>)>>,
 }
 
-impl Default for TfRmsProp {
-    fn default() -> Self {
+impl TfRmsProp {
+    /// Fresh slots for `layers` layers, decay 0.9, epsilon 1e-10.
+    pub fn new(layers: usize) -> Self {
         Self {
             decay: 0.9,
             epsilon: 1e-10,
+            slots: vec![None; layers],
         }
     }
-}
 
-/// The mean-square slot of one parameter.
-#[derive(Clone)]
-pub struct TfRmsPropState<const D: usize> {
-    ms: Tensor<D>,
-}
-
-impl<const D: usize> RecordState for TfRmsPropState<D> {
-    fn state_flatten(&self, prefix: &str, out: &mut StateSink) {
-        out.push_tensor(prefix, "ms", self.ms.clone().into_data());
+    /// One step of layer `k` with the gradients in `grads` (unchanged without gradients).
+    pub fn step_layer(
+        &mut self,
+        k: usize,
+        layer: Linear,
+        grads: &mut GradientsParams,
+        lr: f64,
+    ) -> Linear {
+        let Linear { weight, bias } = layer;
+        let bias = bias.expect("GAN layers have biases");
+        let (Some(gw), Some(gb)) = (grads.remove::<2>(weight.id), grads.remove::<1>(bias.id))
+        else {
+            return Linear {
+                weight,
+                bias: Some(bias),
+            };
+        };
+        let (ms_w, ms_b) = self.slots[k]
+            .take()
+            .unwrap_or_else(|| (gw.ones_like(), gb.ones_like()));
+        let (weight, ms_w) = self.update(weight, gw, ms_w, lr);
+        let (bias, ms_b) = self.update(bias, gb, ms_b, lr);
+        self.slots[k] = Some((ms_w, ms_b));
+        Linear {
+            weight,
+            bias: Some(bias),
+        }
     }
 
-    fn state_unflatten(prefix: &str, src: &mut StateSource, device: &Device) -> Option<Self> {
-        let ms = Tensor::<D>::from_data(src.take_tensor(prefix, "ms")?, device);
-        Some(Self { ms })
-    }
-}
-
-impl Optimizer for TfRmsProp {
-    type State<const D: usize> = TfRmsPropState<D>;
-
-    fn step<const D: usize>(
+    fn update<const D: usize>(
         &self,
-        lr: LearningRate,
-        tensor: Tensor<D>,
+        param: Param<Tensor<D>>,
         grad: Tensor<D>,
-        state: Option<Self::State<D>>,
-    ) -> (Tensor<D>, Option<Self::State<D>>) {
-        let ms = state.map_or_else(|| grad.ones_like(), |s| s.ms);
+        ms: Tensor<D>,
+        lr: f64,
+    ) -> (Param<Tensor<D>>, Tensor<D>) {
         let ms = ms.mul_scalar(self.decay) + grad.clone().square().mul_scalar(1.0 - self.decay);
         let delta = grad
             .div(ms.clone().add_scalar(self.epsilon).sqrt())
             .mul_scalar(lr);
-        (tensor - delta, Some(TfRmsPropState { ms }))
+        let param = param.map(|t| Tensor::from_inner(t.inner() - delta).require_grad());
+        (param, ms)
     }
 
-    fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
-        TfRmsPropState {
-            ms: state.ms.to_device(device),
+    /// The slots as plain data.
+    fn state(&self) -> Vec<Option<(Vec<f32>, Vec<f32>)>> {
+        self.slots
+            .iter()
+            .map(|s| {
+                s.as_ref()
+                    .map(|(w, b)| (to_vec(w.clone()), to_vec(b.clone())))
+            })
+            .collect()
+    }
+
+    /// Restores slots written by [`TfRmsProp::state`] for `layers` (their sizes checked).
+    fn load(
+        layers: &[&Linear],
+        slots: &[Option<(Vec<f32>, Vec<f32>)>],
+        device: &Device,
+    ) -> Result<Self> {
+        if slots.len() != layers.len() {
+            return Err(MocError::invalid(
+                "GAN checkpoint: optimiser slots do not match the layers",
+            ));
         }
+        let mut opt = Self::new(layers.len());
+        for (k, (slot, layer)) in slots.iter().zip(layers).enumerate() {
+            let Some((w, b)) = slot else { continue };
+            let [d_in, d_out] = layer.weight.val().dims();
+            if w.len() != d_in * d_out || b.len() != d_out {
+                return Err(MocError::invalid(
+                    "GAN checkpoint: optimiser slot sizes do not match the layers",
+                ));
+            }
+            // The slots live on the inner (non-autodiff) backend, as gradients do.
+            opt.slots[k] = Some((
+                tensor2(w.clone(), d_in, d_out, device).inner(),
+                moc_api::backend::tensor1(b.clone(), device).inner(),
+            ));
+        }
+        Ok(opt)
     }
-}
-
-fn rmsprop() -> ModuleOptimizer {
-    ModuleOptimizer::from(TfRmsProp::default())
 }
 
 /// A layer initialised as TensorFlow's `dense` with `xavier_initializer`: weights uniform in
@@ -235,9 +278,9 @@ impl LinearState {
 pub struct GanState {
     generator: Vec<LinearState>,
     discriminator: Vec<LinearState>,
-    /// burn's optimiser records (burnpack bytes).
-    opt_g: Vec<u8>,
-    opt_d: Vec<u8>,
+    /// RMSProp mean-square slots (weight, bias) per layer, `None` before a layer's first step.
+    opt_g: Vec<Option<(Vec<f32>, Vec<f32>)>>,
+    opt_d: Vec<Option<(Vec<f32>, Vec<f32>)>>,
 }
 
 impl Gan {
@@ -261,8 +304,8 @@ impl Gan {
             device,
             generator,
             discriminator,
-            opt_g: rmsprop(),
-            opt_d: rmsprop(),
+            opt_g: TfRmsProp::new(3),
+            opt_d: TfRmsProp::new(3),
         }
     }
 
@@ -323,15 +366,25 @@ impl Gan {
                 y,
                 self.discriminator.forward(fake),
             );
-            let grads = GradientsParams::from_grads(d_loss.backward(), &self.discriminator);
-            let disc = self.discriminator.clone();
-            self.discriminator = self.opt_d.step(lr, disc, grads);
+            let mut grads = GradientsParams::from_grads(d_loss.backward(), &self.discriminator);
+            let Discriminator { l1, l2, l3 } = self.discriminator.clone();
+            let o = &mut self.opt_d;
+            self.discriminator = Discriminator {
+                l1: o.step_layer(0, l1, &mut grads, lr),
+                l2: o.step_layer(1, l2, &mut grads, lr),
+                l3: o.step_layer(2, l3, &mut grads, lr),
+            };
 
             // Generator, on the same noise.
             let g_loss = generator_loss(self.discriminator.forward(self.generator.forward(z)));
-            let grads = GradientsParams::from_grads(g_loss.backward(), &self.generator);
-            let gen_ = self.generator.clone();
-            self.generator = self.opt_g.step(lr, gen_, grads);
+            let mut grads = GradientsParams::from_grads(g_loss.backward(), &self.generator);
+            let Generator { l1, l2, l3 } = self.generator.clone();
+            let o = &mut self.opt_g;
+            self.generator = Generator {
+                l1: o.step_layer(0, l1, &mut grads, lr),
+                l2: o.step_layer(1, l2, &mut grads, lr),
+                l3: o.step_layer(2, l3, &mut grads, lr),
+            };
 
             losses = (to_vec(d_loss.detach())[0], to_vec(g_loss.detach())[0]);
         }
@@ -340,18 +393,13 @@ impl Gan {
 
     /// The GAN as plain data.
     pub fn state(&self) -> Result<GanState> {
-        let bytes = |o: &ModuleOptimizer| {
-            o.into_bytes()
-                .map(|b| b.to_vec())
-                .map_err(|e| MocError::invalid(format!("GAN optimiser state: {e:?}")))
-        };
         let g = &self.generator;
         let dn = &self.discriminator;
         Ok(GanState {
             generator: [&g.l1, &g.l2, &g.l3].map(LinearState::of).to_vec(),
             discriminator: [&dn.l1, &dn.l2, &dn.l3].map(LinearState::of).to_vec(),
-            opt_g: bytes(&self.opt_g)?,
-            opt_d: bytes(&self.opt_d)?,
+            opt_g: self.opt_g.state(),
+            opt_d: self.opt_d.state(),
         })
     }
 
@@ -375,13 +423,9 @@ impl Gan {
         let generator = Generator { l1, l2, l3 };
         let [l1, l2, l3] = layers(&state.discriminator)?;
         let discriminator = Discriminator { l1, l2, l3 };
-        let opt = |b: &[u8]| {
-            rmsprop()
-                .from_bytes(burn::tensor::Bytes::from_bytes_vec(b.to_vec()))
-                .map_err(|e| MocError::invalid(format!("GAN optimiser state: {e:?}")))
-        };
-        self.opt_g = opt(&state.opt_g)?;
-        self.opt_d = opt(&state.opt_d)?;
+        let (g, dn) = (&generator, &discriminator);
+        self.opt_g = TfRmsProp::load(&[&g.l1, &g.l2, &g.l3], &state.opt_g, dev)?;
+        self.opt_d = TfRmsProp::load(&[&dn.l1, &dn.l2, &dn.l3], &state.opt_d, dev)?;
         self.generator = generator;
         self.discriminator = discriminator;
         Ok(())
@@ -418,9 +462,9 @@ mod tests {
         let layer = glorot_linear(&mut rng, 1, 1, &dev);
         let w0 = to_vec(layer.weight.val())[0];
         let x = tensor2(vec![2.0], 1, 1, &dev);
-        let grads = GradientsParams::from_grads(layer.forward(x).sum().backward(), &layer);
-        let mut opt = rmsprop();
-        let stepped = opt.step(1e-3, layer, grads);
+        let mut grads = GradientsParams::from_grads(layer.forward(x).sum().backward(), &layer);
+        let mut opt = TfRmsProp::new(1);
+        let stepped = opt.step_layer(0, layer, &mut grads, 1e-3);
         let w1 = to_vec(stepped.weight.val())[0];
         let expected = 1e-3 * 2.0 / 1.3f32.sqrt();
         assert!(
@@ -431,5 +475,35 @@ mod tests {
         // Biases start at zero (TensorFlow's dense default).
         let b = to_vec(stepped.bias.unwrap().val())[0];
         assert!((b + 1e-3).abs() < 1e-7, "bias {b}");
+    }
+
+    /// Two saves of the same trained GAN are equal, and a loaded GAN saves the same state and
+    /// trains on identically (burn's `ModuleOptimizer` bytes followed a hash map's order).
+    #[test]
+    fn the_saved_state_is_canonical_and_resumes_exactly() {
+        let shape = GanShape {
+            generator_hidden: 8,
+            discriminator_hidden: 8,
+            batch_size: 4,
+            learning_rate: 1e-3,
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let mut gan = Gan::new(2, shape, &mut rng);
+        let goals = vec![vec![0.1, 0.2], vec![-0.5, 0.3], vec![0.9, -0.9]];
+        let labels = [true, false, true];
+        gan.train(&goals, &labels, 3, &mut rng);
+        let a = serde_json::to_value(gan.state().unwrap()).unwrap();
+        let b = serde_json::to_value(gan.state().unwrap()).unwrap();
+        assert_eq!(a, b);
+        let mut other = Gan::new(2, shape, &mut rand_chacha::ChaCha8Rng::seed_from_u64(9));
+        other.load(&gan.state().unwrap()).unwrap();
+        assert_eq!(serde_json::to_value(other.state().unwrap()).unwrap(), a);
+        let (mut r1, mut r2) = (rng.clone(), rng);
+        gan.train(&goals, &labels, 3, &mut r1);
+        other.train(&goals, &labels, 3, &mut r2);
+        assert_eq!(
+            serde_json::to_value(gan.state().unwrap()).unwrap(),
+            serde_json::to_value(other.state().unwrap()).unwrap()
+        );
     }
 }

@@ -391,7 +391,7 @@ impl Teacher for GanTeacher {
 
     fn observe(&mut self, task: &TaskSpec, outcome: &EpisodeOutcome) {
         if let Some(x) = self.target.get(task) {
-            self.record_attempt(&x.to_vec(), outcome.success);
+            self.record_attempt(x, outcome.success);
         }
     }
 
@@ -494,7 +494,7 @@ mod tests {
         );
         t.observe(&TaskSpec::with_goal(g.clone()), &outcome(true));
         t.observe(&TaskSpec::with_goal(g.clone()), &outcome(true));
-        assert_eq!(t.old_goals(), &[g.clone()]);
+        assert_eq!(t.old_goals(), std::slice::from_ref(&g));
         assert_eq!(t.state.goals.len(), 1);
         // With p_old = 1 every next proposal replays it, each a fresh noisy copy.
         let replays: Vec<Vec<f32>> = (0..50).map(|_| goal(&t.propose())).collect();
