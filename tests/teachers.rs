@@ -382,6 +382,17 @@ fn goal_gan_generates_goals_of_intermediate_difficulty() {
     );
 }
 
+/// The CI variant with TeachMyAgent's tuned benchmark values (`state_noise_level 0.1, p_old
+/// 0.1`) instead of its argument defaults, for docs/teachers.md.
+#[test]
+#[ignore = "measurement for docs/teachers.md; run with --ignored --nocapture"]
+fn goal_gan_with_the_benchmark_noise() {
+    gan_band_share(
+        json!({"type": "goal-gan", "n_iterations": 100, "noise_level": 0.1, "p_old": 0.1}),
+        10,
+    );
+}
+
 /// The full TeachMyAgent defaults (250 iterations per update of 100 goals x 2 rollouts).
 #[test]
 #[ignore = "full defaults: about a minute; run with --ignored"]
@@ -555,6 +566,7 @@ fn point_maze_toy_measurements() {
         json!({"type": "adr", "threshold_low": 0.2, "threshold_high": 0.8}),
         json!({"type": "plr"}),
         json!({"type": "goal-gan"}),
+        json!({"type": "goal-gan", "noise_level": 0.1, "p_old": 0.1}),
     ];
     for spec in &specs {
         let start = std::time::Instant::now();
