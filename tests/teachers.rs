@@ -222,6 +222,7 @@ fn a_teacher_never_observes_a_rejected_task_as_an_outcome() {
             eval_every: 0,
             eval_episodes: 0,
             checkpoint_every: 0,
+            ..Default::default()
         };
         let summary =
             moc_host::train::train(&spec, None, &mut moc_host::train::NoObserver).unwrap();

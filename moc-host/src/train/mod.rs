@@ -53,7 +53,7 @@ use rollout::Slot;
 pub type TrainResult<T> = anyhow::Result<T>;
 
 /// Everything one run needs.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct RunSpec {
     /// Env config table with `type` (e.g. `{"type": "point-maze", "layout": "open"}`).
     pub env: serde_json::Value,
