@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
 """rliable's estimates for score matrices, to check moc's report statistics against.
 
-Input (JSON, a file or `moc report --json` output): an object with
+Input (JSON): an object with
   "methods":   {name: [[score of run r on task t for t in tasks] for r in runs]},
-  "reference": the method probabilities of improvement are taken against,
+  "reference": the method probabilities of improvement are taken against (or null),
   "taus":      thresholds of the performance profile,
-and optionally "moc": moc's own estimates in the layout this script writes.
+and optionally "moc": moc's own estimates in the layout this script writes; or
+`moc report DIR --json`'s DIR/report.json, whose "metrics" holds one such object per metric
+(each is checked, and the output is keyed by metric).
 
 Output (JSON on stdout): per method the IQM and mean with 95% stratified-bootstrap percentile
 intervals (rliable's defaults: 50,000 replicates), P(method > reference) with its interval
@@ -37,7 +39,7 @@ def estimates(doc, seed):
         for m in methods:
             lo, hi = np.ravel(cis[m])
             out.setdefault(m, {})[name] = [float(points[m]), float(lo), float(hi)]
-    pairs = {m: (methods[m], methods[ref]) for m in methods if m != ref}
+    pairs = {m: (methods[m], methods[ref]) for m in methods if ref is not None and m != ref}
     if pairs:
         points, cis = rly.get_interval_estimates(
             pairs, metrics.probability_of_improvement, reps=2000)
@@ -80,14 +82,26 @@ def main():
     args = ap.parse_args()
     with open(args.scores) as f:
         doc = json.load(f)
-    theirs = estimates(doc, args.seed)
-    print(json.dumps(theirs, indent=1, sort_keys=True))
+    # A report.json holds one document per metric; a plain document is one.
+    docs = doc["metrics"] if "metrics" in doc else {None: doc}
+    out, bad, checked = {}, [], 0
+    for key, d in docs.items():
+        if not d["methods"]:
+            continue
+        theirs = estimates(d, args.seed)
+        out[key] = theirs
+        if args.compare:
+            prefix = "" if key is None else f"{key}: "
+            bad += [prefix + line for line in compare(d["moc"], theirs, args.tolerance)]
+            checked += sum(
+                len(v) if k == "profile" else 1 for s in theirs.values() for k, v in s.items())
+    print(json.dumps(out[None] if None in out else out, indent=1, sort_keys=True))
     if args.compare:
-        bad = compare(doc["moc"], theirs, args.tolerance)
         for line in bad:
             print(line, file=sys.stderr)
-        print(f"{'DISAGREE' if bad else 'agree'}: {len(bad)} differences", file=sys.stderr)
-        sys.exit(1 if bad else 0)
+        print(f"{'DISAGREE' if bad else 'agree'}: {len(bad)} differences in {checked} estimates "
+              f"over {len(out)} metric(s)", file=sys.stderr)
+        sys.exit(1 if bad or not checked else 0)
 
 
 if __name__ == "__main__":

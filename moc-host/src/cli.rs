@@ -35,7 +35,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Run a manifest (methods x tasks x seeds); with no manifest, the built-in quickstart.
     Run(RunArgs),
-    /// Merge run directories (also shards) into DIR/report.md with tables and plots.
+    /// Merge run directories (also shards) into DIR/report.md with tables and plots; with
+    /// `--json` also DIR/report.json, with `--results PAGE` a results page judging `--claims`.
     Report(ReportArgs),
     /// Benchmarks printed as ratios against a reference measured in the same run.
     Bench(BenchArgs),
@@ -193,6 +194,17 @@ pub struct ReportArgs {
     /// More directories to merge (e.g. shards from other machines).
     #[arg(long = "merge")]
     pub merge: Vec<PathBuf>,
+    /// Also write DIR/report.json: the score matrices and estimates per metric (what
+    /// `benches/rliable/rliable_estimates.py DIR/report.json --compare` checks).
+    #[arg(long)]
+    pub json: bool,
+    /// A claims file (TOML, e.g. docs/manifests/paper-claims.toml) to judge on the results page.
+    #[arg(long, requires = "results", value_name = "FILE")]
+    pub claims: Option<PathBuf>,
+    /// Write a results page (markdown) here, its figures as PNG in the directory of its name
+    /// without the extension (docs/results.md -> docs/results/).
+    #[arg(long, value_name = "PAGE")]
+    pub results: Option<PathBuf>,
 }
 
 /// `moc bench ...`.
@@ -266,10 +278,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         },
         Command::Train(args) => train(args)?,
         Command::Run(args) => return run_manifest(&args),
-        Command::Report(args) => {
-            crate::report::write_report(&args.dir, &args.merge)?;
-            eprintln!("moc: report: {}", args.dir.join("report.md").display());
-        }
+        Command::Report(args) => report(args)?,
         Command::Bench(args) => crate::bench::cli_bench(&args.which, &args.env, args.steps)?,
         Command::Slurm(args) => slurm_command(args, cli.plugins)?,
     }
@@ -307,6 +316,29 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
             "success_rate_last20": num(summary.success_rate_last20),
         })
     );
+    Ok(())
+}
+
+/// `moc report`: the report, and what else was asked for, each path on stderr; each claim's
+/// verdict on stdout (`CLAIM-ID: VERDICT`).
+fn report(args: ReportArgs) -> anyhow::Result<()> {
+    let out = crate::report::report(&crate::report::ReportRequest {
+        dir: args.dir,
+        merge: args.merge,
+        json: args.json,
+        claims: args.claims,
+        results: args.results,
+    })?;
+    eprintln!("moc: report: {}", out.report.display());
+    if let Some(p) = &out.json {
+        eprintln!("moc: report json: {}", p.display());
+    }
+    if let Some(p) = &out.results {
+        eprintln!("moc: results: {}", p.display());
+    }
+    for (id, verdict) in &out.verdicts {
+        println!("claim {id}: {verdict}");
+    }
     Ok(())
 }
 

@@ -2,14 +2,18 @@
 //!
 //! - `metrics.csv`: one row per evaluation. Its one schema is [`EvalRow`], written and read
 //!   with the `csv` crate and serde (columns [`METRICS_COLUMNS`]).
-//! - `visits.jsonl`: [`VisitLine`]s, sampled from every training step (the state-visitation
-//!   heat maps) and from episode ends (the planned goals); at most [`MAX_VISIT_LINES`].
+//! - `visits.jsonl`: [`VisitLine`]s, sampled from training steps and from episode ends (the
+//!   planned goals, for the subgoal pictures); at most [`MAX_VISIT_LINES`].
+//! - `visits-grid.json`: a [`VisitGrid`], the positions of the drawn bodies at *every* training
+//!   step of every env copy counted on a grid over the env's layout, per third of the budget
+//!   (the state-visitation heat maps). Written atomically at each checkpoint and at the end;
+//!   the checkpoint holds it too, so a resumed run's grid is the uninterrupted run's.
 //! - `events.out.tfevents.moc`: TensorBoard events (training, curriculum and evaluation
 //!   scalars against env steps), so `tensorboard --logdir DIR` shows a sweep while it runs.
 //!
 //! The files are appended to and synced at each checkpoint; [`LogPosition`] records their
-//! lengths then, and a resume cuts them back to it, so a resumed run's files equal an
-//! uninterrupted run's (but for wall times).
+//! lengths then (and the visit grid), and a resume cuts them back to it, so a resumed run's
+//! files equal an uninterrupted run's (but for wall times).
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -18,7 +22,9 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use moc_api::env::SnapshotRole;
-use moc_api::{Environment, EpisodeOutcome, EpisodePlan, LearnStats, StateSnapshot, Step};
+use moc_api::{
+    EnvSpec, Environment, EpisodeOutcome, EpisodePlan, LearnStats, StateSnapshot, Step,
+};
 use serde::{Deserialize, Serialize};
 use syntaxdot_summary::SummaryWriter;
 
@@ -28,6 +34,8 @@ use crate::train::EvalRow;
 pub const METRICS_FILE: &str = "metrics.csv";
 /// File name of the visit samples.
 pub const VISITS_FILE: &str = "visits.jsonl";
+/// File name of the visit grid.
+pub const VISIT_GRID_FILE: &str = "visits-grid.json";
 /// File name of the TensorBoard events (TensorBoard reads files whose name has `tfevents`).
 pub const EVENTS_FILE: &str = "events.out.tfevents.moc";
 /// The columns of `metrics.csv`: [`EvalRow`]'s fields, in order.
@@ -72,29 +80,226 @@ pub struct VisitLine {
     pub points: Vec<(SnapshotRole, [f32; 3])>,
 }
 
-/// How often a run samples visits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How often a run samples visits, and the grid it counts every step on.
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VisitSampling {
     /// Every env copy is sampled at the first step after each multiple of this many env steps.
     pub step_stride: u64,
     /// Every this-many-th finished episode is sampled.
     pub episode_stride: u64,
+    /// The visit grid, for envs with a layout.
+    pub grid: Option<GridSpec>,
 }
 
 impl VisitSampling {
     /// About 8,000 step lines and 1,500 episode lines over a run of `budget` env steps on
-    /// `n_envs` copies with episodes of `episode_length` steps.
-    pub fn for_run(budget: u64, n_envs: usize, episode_length: usize) -> Self {
-        let est_episodes = budget / episode_length.max(1) as u64;
+    /// `n_envs` copies of the env `spec`, and a [`GRID_BINS`]-square grid over its layout.
+    pub fn for_run(budget: u64, n_envs: usize, spec: &EnvSpec) -> Self {
+        let est_episodes = budget / spec.episode_length.max(1) as u64;
         Self {
             step_stride: (budget.saturating_mul(n_envs as u64) / 8000).max(1),
             episode_stride: (est_episodes / 1500).max(1),
+            grid: spec.layout.as_ref().map(|l| GridSpec {
+                x_range: l.x_range,
+                y_range: l.y_range,
+                bins: GRID_BINS,
+                budget,
+            }),
         }
     }
 }
 
+/// Cells per axis of a run's visit grid.
+pub const GRID_BINS: usize = 48;
+/// Phases of training a visit grid keeps apart: thirds of the budget.
+pub const GRID_PHASES: usize = 3;
+
+/// Where and how finely a visit grid counts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GridSpec {
+    /// `[x_min, x_max]` (the env layout's).
+    pub x_range: [f32; 2],
+    /// `[y_min, y_max]`.
+    pub y_range: [f32; 2],
+    /// Cells per axis.
+    pub bins: usize,
+    /// The run's budget in env steps (the phases are its thirds).
+    pub budget: u64,
+}
+
+/// The drawn bodies' positions (every snapshot point but goals and obstacles) at every
+/// training step of every env copy, counted on a `bins x bins` grid over the layout, one
+/// grid per role and third of the budget. Exact: `steps` is the number of steps counted and
+/// every counted point is in a cell or in `outside`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VisitGrid {
+    /// Cells per axis.
+    pub bins: usize,
+    /// `[x_min, x_max]` of the grid.
+    pub x_range: [f32; 2],
+    /// `[y_min, y_max]` of the grid.
+    pub y_range: [f32; 2],
+    /// The run's budget; env step `t` (1-based) is in phase `min(2, 3 (t - 1) / budget)`.
+    pub budget: u64,
+    /// Env steps done before counting began: 0, unless the run resumed from a checkpoint
+    /// written before runs kept visit grids.
+    pub from_env_steps: u64,
+    /// Steps counted (one per env copy and step).
+    pub steps: u64,
+    /// One layer per role, in the order the roles first appeared.
+    pub layers: Vec<GridLayer>,
+}
+
+/// The counts of one role.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridLayer {
+    /// What the points are (agent, fingertip, block).
+    pub role: SnapshotRole,
+    /// `counts[(phase * bins + iy) * bins + ix]`; cell `(ix, iy)` covers
+    /// `[x_min + ix dx, x_min + (ix + 1) dx)` (the last cell includes `x_max`), likewise y.
+    pub counts: Vec<u64>,
+    /// Points outside the grid, per phase.
+    pub outside: [u64; GRID_PHASES],
+}
+
+impl GridLayer {
+    /// The counts of one phase (`bins * bins`, row `iy` after row `iy - 1`).
+    pub fn phase(&self, phase: usize, bins: usize) -> &[u64] {
+        &self.counts[phase * bins * bins..(phase + 1) * bins * bins]
+    }
+
+    /// Every counted point of the layer: in cells and outside.
+    pub fn total(&self) -> u64 {
+        self.counts.iter().sum::<u64>() + self.outside.iter().sum::<u64>()
+    }
+}
+
+impl VisitGrid {
+    /// An empty grid that starts counting after `from_env_steps` env steps.
+    pub fn new(spec: &GridSpec, from_env_steps: u64) -> Self {
+        Self {
+            bins: spec.bins,
+            x_range: spec.x_range,
+            y_range: spec.y_range,
+            budget: spec.budget,
+            from_env_steps,
+            steps: 0,
+            layers: vec![],
+        }
+    }
+
+    /// Whether the grid counts on `spec`'s cells and phases.
+    pub fn matches(&self, spec: &GridSpec) -> bool {
+        self.bins == spec.bins
+            && self.x_range == spec.x_range
+            && self.y_range == spec.y_range
+            && self.budget == spec.budget
+    }
+
+    /// The phase of the step that brought the run to `env_steps` env steps.
+    pub fn phase_of(&self, env_steps: u64) -> usize {
+        let t = env_steps.saturating_sub(1) as u128;
+        ((t * GRID_PHASES as u128 / self.budget.max(1) as u128) as usize).min(GRID_PHASES - 1)
+    }
+
+    /// The cell of `(x, y)`, `None` outside the grid.
+    pub fn cell(&self, x: f32, y: f32) -> Option<usize> {
+        let [x0, x1] = self.x_range;
+        let [y0, y1] = self.y_range;
+        let fx = (x - x0) / (x1 - x0);
+        let fy = (y - y0) / (y1 - y0);
+        if !(0.0..=1.0).contains(&fx) || !(0.0..=1.0).contains(&fy) {
+            return None;
+        }
+        let b = self.bins;
+        let ix = ((fx * b as f32) as usize).min(b - 1);
+        let iy = ((fy * b as f32) as usize).min(b - 1);
+        Some(iy * b + ix)
+    }
+
+    /// Counts the snapshot of the step that brought the run to `env_steps` env steps.
+    pub fn add(&mut self, env_steps: u64, snapshot: &StateSnapshot) {
+        self.steps += 1;
+        let phase = self.phase_of(env_steps);
+        let cells = self.bins * self.bins;
+        for (role, p) in &snapshot.points {
+            if matches!(role, SnapshotRole::Goal | SnapshotRole::Obstacle) {
+                continue;
+            }
+            let cell = self.cell(p[0], p[1]);
+            let layer = match self.layers.iter().position(|l| l.role == *role) {
+                Some(i) => &mut self.layers[i],
+                None => {
+                    self.layers.push(GridLayer {
+                        role: *role,
+                        counts: vec![0; GRID_PHASES * cells],
+                        outside: [0; GRID_PHASES],
+                    });
+                    self.layers.last_mut().expect("just pushed")
+                }
+            };
+            match cell {
+                Some(c) => layer.counts[phase * cells + c] += 1,
+                None => layer.outside[phase] += 1,
+            }
+        }
+    }
+
+    /// Sums `other` (another run on the same grid) into this one.
+    pub fn merge(&mut self, other: &VisitGrid) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.bins == other.bins
+                && self.x_range == other.x_range
+                && self.y_range == other.y_range,
+            "visit grids over different cells"
+        );
+        self.steps += other.steps;
+        self.from_env_steps += other.from_env_steps;
+        for l in &other.layers {
+            match self.layers.iter_mut().find(|m| m.role == l.role) {
+                Some(m) => {
+                    for (a, b) in m.counts.iter_mut().zip(&l.counts) {
+                        *a += b;
+                    }
+                    for (a, b) in m.outside.iter_mut().zip(&l.outside) {
+                        *a += b;
+                    }
+                }
+                None => self.layers.push(l.clone()),
+            }
+        }
+        Ok(())
+    }
+
+    fn check(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(self.bins > 0, "bins = 0");
+        anyhow::ensure!(
+            self.x_range[0] < self.x_range[1] && self.y_range[0] < self.y_range[1],
+            "empty x_range or y_range"
+        );
+        let cells = GRID_PHASES * self.bins * self.bins;
+        for (i, l) in self.layers.iter().enumerate() {
+            anyhow::ensure!(
+                l.counts.len() == cells,
+                "layers[{i}]: {} counts, expected {cells} ({GRID_PHASES} phases x {} x {})",
+                l.counts.len(),
+                self.bins,
+                self.bins
+            );
+            anyhow::ensure!(
+                !self.layers[..i].iter().any(|m| m.role == l.role),
+                "layers[{i}]: role {:?} twice",
+                l.role
+            );
+        }
+        Ok(())
+    }
+}
+
 /// Where a run's log files were at a checkpoint.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LogPosition {
     /// Bytes of `metrics.csv`.
     pub metrics_bytes: u64,
@@ -108,6 +313,9 @@ pub struct LogPosition {
     pub episodes: u64,
     /// Env steps done.
     pub env_steps: u64,
+    /// The visit grid (for envs with a layout; absent in checkpoints from before grids).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid: Option<VisitGrid>,
 }
 
 /// A file shared by the TensorBoard writer (which owns its writer) and the log (which syncs
@@ -137,6 +345,7 @@ pub struct RunLog {
     /// `env_steps / step_stride` of the last sampled step, and that step.
     step_bucket: u64,
     sampled_at: u64,
+    grid: Option<VisitGrid>,
     error: Option<anyhow::Error>,
 }
 
@@ -189,7 +398,19 @@ impl RunLog {
         )?);
         let events = SummaryWriter::new(BufWriter::new(SharedFile(events_file.clone())))
             .with_context(|| format!("{}: cannot write", dir.join(EVENTS_FILE).display()))?;
-        let at = resume.copied().unwrap_or_default();
+        let at = resume.cloned().unwrap_or_default();
+        let grid = match (sampling.grid, at.grid) {
+            (None, _) => None,
+            (Some(spec), Some(grid)) => {
+                anyhow::ensure!(
+                    grid.matches(&spec),
+                    "{}: the checkpoint's visit grid has other cells or budget than the run",
+                    dir.display()
+                );
+                Some(grid)
+            }
+            (Some(spec), None) => Some(VisitGrid::new(&spec, at.env_steps)),
+        };
         Ok(Self {
             dir: dir.to_path_buf(),
             metrics,
@@ -202,6 +423,7 @@ impl RunLog {
             env_steps: at.env_steps,
             step_bucket: at.env_steps / sampling.step_stride,
             sampled_at: u64::MAX,
+            grid,
             error: None,
         })
     }
@@ -274,8 +496,8 @@ impl RunLog {
         self.visit_lines += 1;
     }
 
-    /// A training step: every copy is sampled at the first step after each multiple of
-    /// `step_stride` env steps.
+    /// A training step: counted on the visit grid; every copy is also sampled at the first
+    /// step after each multiple of `step_stride` env steps.
     pub fn step(
         &mut self,
         env_steps: u64,
@@ -290,7 +512,15 @@ impl RunLog {
             self.step_bucket = bucket;
             self.sampled_at = env_steps;
         }
-        if self.sampled_at == env_steps {
+        let sampled = self.sampled_at == env_steps;
+        if self.grid.is_none() && !sampled {
+            return;
+        }
+        let snapshot = env.snapshot();
+        if let Some(grid) = &mut self.grid {
+            grid.add(env_steps, &snapshot);
+        }
+        if sampled {
             self.visit(VisitLine {
                 t: env_steps,
                 kind: VisitKind::Step,
@@ -298,7 +528,7 @@ impl RunLog {
                 goal: plan.task.goal.clone(),
                 init: plan.task.initial_state.clone(),
                 success: step.info.success,
-                points: env.snapshot().points,
+                points: snapshot.points,
             });
         }
     }
@@ -325,11 +555,16 @@ impl RunLog {
         }
     }
 
-    /// Flushes and fsyncs every file and returns where they are (for a checkpoint); the first
-    /// write error since the last call is returned instead.
+    /// Flushes and fsyncs every file, writes the visit grid, and returns where they are (for
+    /// a checkpoint); the first write error since the last call is returned instead.
     pub fn sync(&mut self) -> anyhow::Result<LogPosition> {
         if let Some(e) = self.error.take() {
             return Err(e);
+        }
+        if let Some(grid) = &self.grid {
+            let path = self.dir.join(VISIT_GRID_FILE);
+            crate::fsutil::write_atomic(&path, &serde_json::to_vec(grid)?)
+                .with_context(|| format!("{}: cannot write", path.display()))?;
         }
         let dir = self.dir.display().to_string();
         self.metrics.flush()?;
@@ -346,6 +581,7 @@ impl RunLog {
             events_bytes: sync(&self.events_file, EVENTS_FILE)?,
             episodes: self.episodes,
             env_steps: self.env_steps,
+            grid: self.grid.clone(),
         })
     }
 }
@@ -398,6 +634,21 @@ pub fn read_visits(path: &Path) -> anyhow::Result<Vec<VisitLine>> {
         .collect()
 }
 
+/// Reads `visits-grid.json` (`None` when the run has none); a malformed file is an error
+/// naming it.
+pub fn read_visit_grid(path: &Path) -> anyhow::Result<Option<VisitGrid>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("{}: cannot read", path.display())),
+    };
+    let grid: VisitGrid = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a visit grid", path.display()))?;
+    grid.check()
+        .with_context(|| format!("{}: not a visit grid", path.display()))?;
+    Ok(Some(grid))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -430,7 +681,7 @@ mod tests {
     #[test]
     fn metrics_round_trip_and_a_resume_cuts_back_to_the_checkpoint() {
         let dir = tempfile::tempdir().unwrap();
-        let sampling = VisitSampling::for_run(100, 1, 10);
+        let sampling = VisitSampling::for_run(100, 1, &fake_spec());
         let mut log = RunLog::open(dir.path(), None, sampling).unwrap();
         log.eval(&row(10, 0.1));
         let at = log.sync().unwrap();
@@ -455,6 +706,101 @@ mod tests {
         assert!(format!("{err:#}").contains("lost data"), "{err:#}");
     }
 
+    fn fake_spec() -> EnvSpec {
+        moc_api::testkit::FakeEnv::new(Default::default())
+            .unwrap()
+            .spec()
+            .clone()
+    }
+
+    /// Steps a fake env from `from + 1` to `to` env steps (alternating two copies' indices),
+    /// logging each step; the env walks diagonally and restarts in the corner when done.
+    fn drive(log: &mut RunLog, env: &mut moc_api::testkit::FakeEnv, from: u64, to: u64) {
+        let plan = EpisodePlan::default();
+        let corner = moc_api::TaskSpec {
+            initial_state: Some(vec![-0.95, -0.95]),
+            goal: Some(vec![0.9, 0.8]),
+        };
+        if from == 0 {
+            env.reset(0, &corner).unwrap();
+        }
+        for t in from + 1..=to {
+            let st = env.step(&[1.0, 0.7]).unwrap();
+            log.step(t, (t % 2) as usize, env, &plan, &st);
+            if st.done() {
+                env.reset(t, &corner).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn the_visit_grid_counts_every_step_and_a_resume_continues_it_exactly() {
+        let spec = fake_spec();
+        let sampling = VisitSampling::for_run(600, 2, &spec);
+        let dir = tempfile::tempdir().unwrap();
+        let mut log = RunLog::open(dir.path(), None, sampling).unwrap();
+        let mut env = moc_api::testkit::FakeEnv::new(Default::default()).unwrap();
+        drive(&mut log, &mut env, 0, 250);
+        let at = log.sync().unwrap();
+        drive(&mut log, &mut env, 250, 600);
+        let end = log.sync().unwrap();
+        let grid = end.grid.clone().unwrap();
+        let path = dir.path().join(VISIT_GRID_FILE);
+        assert_eq!(read_visit_grid(&path).unwrap().as_ref(), Some(&grid));
+        // Every step counted once: one agent point per step (the goal is not a visit), a
+        // third of the budget in each phase (a grid of sampled steps has far fewer).
+        assert_eq!(grid.steps, 600);
+        assert_eq!(grid.from_env_steps, 0);
+        assert_eq!(grid.layers.len(), 1);
+        let agent = &grid.layers[0];
+        assert_eq!(agent.role, SnapshotRole::Agent);
+        assert_eq!(agent.total(), 600);
+        for phase in 0..GRID_PHASES {
+            let n = agent.phase(phase, grid.bins).iter().sum::<u64>() + agent.outside[phase];
+            assert_eq!(n, 200, "phase {phase}");
+        }
+        // The walk from the corner covers the diagonal: many cells, not one.
+        assert!(agent.counts.iter().filter(|&&c| c > 0).count() > 20);
+        // Resumed at the checkpoint (files cut back, grid from the checkpoint) and driven
+        // through the same steps: the same grid, in the file too.
+        let mut env2 = moc_api::testkit::FakeEnv::new(Default::default()).unwrap();
+        drive(&mut RunLog::open(tempfile::tempdir().unwrap().path(), None, sampling).unwrap(), &mut env2, 0, 250);
+        let mut resumed = RunLog::open(dir.path(), Some(&at), sampling).unwrap();
+        drive(&mut resumed, &mut env2, 250, 600);
+        assert_eq!(resumed.sync().unwrap().grid.unwrap(), grid);
+        assert_eq!(read_visit_grid(&path).unwrap().unwrap(), grid);
+        // A checkpoint from before grids: the grid says where it started counting.
+        let old = LogPosition { grid: None, ..at.clone() };
+        let mut late = RunLog::open(dir.path(), Some(&old), sampling).unwrap();
+        drive(&mut late, &mut env2, 250, 260);
+        let g = late.sync().unwrap().grid.unwrap();
+        assert_eq!((g.from_env_steps, g.steps), (250, 10));
+    }
+
+    #[test]
+    fn grid_cells_and_phases_are_where_the_docs_say() {
+        let g = VisitGrid::new(
+            &GridSpec {
+                x_range: [-1.0, 1.0],
+                y_range: [0.0, 4.0],
+                bins: 4,
+                budget: 600,
+            },
+            0,
+        );
+        assert_eq!(g.cell(-1.0, 0.0), Some(0));
+        assert_eq!(g.cell(-0.49, 0.0), Some(1));
+        assert_eq!(g.cell(-1.0, 1.0), Some(4), "row iy = 1");
+        assert_eq!(g.cell(1.0, 4.0), Some(15), "the upper edge is in the last cell");
+        assert_eq!(g.cell(1.01, 0.0), None);
+        assert_eq!(g.cell(0.0, -0.1), None);
+        let phases: Vec<usize> = [1, 200, 201, 400, 401, 600, 700]
+            .iter()
+            .map(|&t| g.phase_of(t))
+            .collect();
+        assert_eq!(phases, [0, 0, 1, 1, 2, 2, 2]);
+    }
+
     #[test]
     fn malformed_metrics_and_visits_lines_are_errors_with_the_line() {
         let dir = tempfile::tempdir().unwrap();
@@ -476,6 +822,14 @@ mod tests {
         std::fs::write(&visits, "{\"t\": 1}\n").unwrap();
         let err = format!("{:#}", read_visits(&visits).unwrap_err());
         assert!(err.contains("line 1"), "{err}");
+        let grid = dir.path().join(VISIT_GRID_FILE);
+        std::fs::write(
+            &grid,
+            r#"{"bins":2,"x_range":[0,1],"y_range":[0,1],"budget":9,"from_env_steps":0,"steps":1,"layers":[{"role":"agent","counts":[1,0],"outside":[0,0,0]}]}"#,
+        )
+        .unwrap();
+        let err = format!("{:#}", read_visit_grid(&grid).unwrap_err());
+        assert!(err.contains("visits-grid.json") && err.contains("2 counts"), "{err}");
         assert!(
             read_metrics(&dir.path().join("none.csv"))
                 .unwrap()

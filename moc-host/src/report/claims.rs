@@ -12,7 +12,8 @@
 //!
 //! The file is TOML (`moc report DIR --claims FILE`), one `[[claims]]` table each:
 //! `id`, `text` (the paper's words), `kind` (`beats` or `at-least`), `method`, `than` (for
-//! `beats`), `value` (for `at-least`), `tasks` (default: every task of the runs) and `metric`.
+//! `beats`), `value` (for `at-least`), `tasks` (default: every task of the runs) and `metric`;
+//! an optional top-level `notes` (markdown: e.g. the budgets and why) heads the results page.
 
 use std::path::Path;
 
@@ -37,13 +38,60 @@ pub enum Metric {
 }
 
 impl Metric {
+    /// Every metric, in the order of the report's tables.
+    pub const ALL: [Metric; 4] = [
+        Self::FractionalSuccess,
+        Self::SuccessRate,
+        Self::Reward,
+        Self::Auc,
+    ];
+
     /// The column name used in tables.
     pub fn name(self) -> &'static str {
         match self {
+            Self::FractionalSuccess => "final fractional success",
+            Self::SuccessRate => "final success rate",
+            Self::Auc => "AUC of fractional success",
+            Self::Reward => "final episode reward",
+        }
+    }
+
+    /// The metric's name in a claims file and in `report.json`.
+    pub fn key(self) -> &'static str {
+        match self {
+            Self::FractionalSuccess => "fractional_success",
+            Self::SuccessRate => "success_rate",
+            Self::Auc => "auc",
+            Self::Reward => "reward",
+        }
+    }
+
+    /// The interval every score of the metric lies in, if it is bounded (the episode reward
+    /// is not: its scale is the env's).
+    pub fn range(self) -> Option<(f64, f64)> {
+        match self {
+            Self::FractionalSuccess | Self::SuccessRate | Self::Auc => Some((0.0, 1.0)),
+            Self::Reward => None,
+        }
+    }
+
+    /// The metric at one evaluation (`None` for the AUC, which is over the whole curve).
+    pub fn of_row(self, row: &crate::train::EvalRow) -> Option<f64> {
+        match self {
+            Self::FractionalSuccess => Some(row.fractional_success),
+            Self::SuccessRate => Some(row.success_rate),
+            Self::Reward => Some(row.mean_episode_reward),
+            Self::Auc => None,
+        }
+    }
+
+    /// What the metric measures at one evaluation, for a learning curve's axis.
+    pub fn curve_name(self) -> &'static str {
+        match self {
             Self::FractionalSuccess => "fractional success",
             Self::SuccessRate => "success rate",
+            Self::Reward => "mean episode reward",
             Self::Auc => "AUC of fractional success",
-            Self::Reward => "episode reward",
         }
     }
 }
@@ -83,14 +131,24 @@ pub struct Claim {
     pub metric: Metric,
 }
 
-#[derive(Debug, Deserialize)]
+/// A claims file.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct ClaimsFile {
-    claims: Vec<Claim>,
+pub struct ClaimsFile {
+    /// Markdown for the top of the results page.
+    #[serde(default)]
+    pub notes: Option<String>,
+    /// The claims.
+    pub claims: Vec<Claim>,
 }
 
 /// Reads and checks a claims file; errors name the file and field.
 pub fn read_claims(path: &Path) -> anyhow::Result<Vec<Claim>> {
+    Ok(read_claims_file(path)?.claims)
+}
+
+/// Reads and checks a claims file with its notes; errors name the file and field.
+pub fn read_claims_file(path: &Path) -> anyhow::Result<ClaimsFile> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
     let de = toml::Deserializer::parse(&text).with_context(|| format!("{}", path.display()))?;
     let file: ClaimsFile = serde_path_to_error::deserialize(de)
@@ -107,8 +165,11 @@ pub fn read_claims(path: &Path) -> anyhow::Result<Vec<Claim>> {
                 "{at}: kind `at-least` needs a finite `value` and no `than`"
             ),
         }
+        if let Some(j) = file.claims[..i].iter().position(|d| d.id == c.id) {
+            anyhow::bail!("{at}: the id is also claims[{j}]'s (ids name the figures: make them unique)");
+        }
     }
-    Ok(file.claims)
+    Ok(file)
 }
 
 /// The verdict of a claim.
@@ -306,6 +367,15 @@ mod tests {
             judged(&c, vec![0.7, 1.0, 0.95, 0.85, 1.0], vec![]).verdict,
             Verdict::Inconclusive
         );
+    }
+
+    #[test]
+    fn metric_keys_are_the_claims_file_names() {
+        for m in Metric::ALL {
+            let parsed: Metric =
+                serde_json::from_value(serde_json::Value::String(m.key().into())).unwrap();
+            assert_eq!(parsed, m);
+        }
     }
 
     #[test]

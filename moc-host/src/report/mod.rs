@@ -1,24 +1,37 @@
 //! `moc report`: merges run directories (also shards from several machines) into
-//! `DIR/report.md` with summary tables, Welch tests against the reference method, the failed
-//! runs, the Slurm array tasks that left runs unfinished (a `moc slurm` sweep) and plots
-//! (learning curves, state-visitation heat maps, generated subgoals). The
-//! output depends only on the runs' metrics and snapshots (never on wall times or paths), so
-//! the same runs give the same report however they were sharded. (The per-run TensorBoard
-//! events are for watching runs live: `tensorboard --logdir DIR/runs`.)
+//! `DIR/report.md`: summary tables after rliable's protocol (IQM and mean with stratified
+//! bootstrap intervals, P(method > reference), Welch's test; [`analysis`]), performance
+//! profiles, learning curves from env step 0, state-visitation heat maps of every training
+//! step, generated subgoals, the failed runs and the Slurm array tasks that left runs
+//! unfinished (a `moc slurm` sweep). `report.md` depends only on the runs' metrics and
+//! snapshots (never on wall times or paths), so the same runs give the same report however
+//! they were sharded. With `--json`, `DIR/report.json` holds the score matrices and the
+//! estimates in the layout `benches/rliable/rliable_estimates.py` checks ([`json`]); with
+//! `--results PAGE` (and `--claims FILE`), a results page judges each claim ([`results`]).
+//! (The per-run TensorBoard events are for watching runs live: `tensorboard --logdir
+//! DIR/runs`.)
 
+pub mod analysis;
 pub mod claims;
+pub mod json;
 pub mod plots;
+pub mod results;
 pub mod rliable;
 pub mod stats;
+pub mod tables;
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::time::SystemTime;
 
 use anyhow::Context;
 use moc_api::EnvSpec;
 
-use crate::runlog::{METRICS_FILE, VISITS_FILE, VisitKind, VisitLine};
+use self::analysis::{Analysis, Settings};
+use self::claims::Metric;
+use self::plots::PlotOut;
+use crate::runlog::{METRICS_FILE, VISIT_GRID_FILE, VISITS_FILE, VisitGrid, VisitKind, VisitLine};
 use crate::runner::manifest::{Expanded, RunPlan};
 use crate::runner::store::{RunState, read_status};
 
@@ -38,8 +51,12 @@ pub struct RunData {
     pub rows: Vec<Row>,
     /// Sampled snapshots.
     pub visits: Vec<VisitLine>,
+    /// Visits of every training step on a grid (envs with a layout).
+    pub grid: Option<VisitGrid>,
     /// The env's spec, if written.
     pub env: Option<EnvSpec>,
+    /// When the run's status was last written (its end, for a finished run).
+    pub ended_at: Option<SystemTime>,
 }
 
 /// Per-seed summary numbers of a finished run.
@@ -55,8 +72,21 @@ pub struct Finals {
     pub auc: f64,
 }
 
-/// Area under the fractional-success curve (trapezoids over env steps, from the first to the
-/// last evaluation) divided by its width: a mean success over training in `[0, 1]`.
+impl Finals {
+    /// The score of `metric`.
+    pub fn get(&self, metric: Metric) -> f64 {
+        match metric {
+            Metric::FractionalSuccess => self.fractional_success,
+            Metric::SuccessRate => self.success_rate,
+            Metric::Reward => self.reward,
+            Metric::Auc => self.auc,
+        }
+    }
+}
+
+/// Area under the fractional-success curve (trapezoids over env steps, from the first
+/// evaluation, at env step 0, to the last) divided by its width: a mean success over training
+/// in `[0, 1]`.
 pub fn auc(rows: &[Row]) -> f64 {
     match rows {
         [] => f64::NAN,
@@ -128,6 +158,10 @@ fn read_run(dir: &Path) -> anyhow::Result<RunData> {
     let status = read_status(dir)?;
     let rows = crate::runlog::read_metrics(&dir.join(METRICS_FILE))?;
     let visits = crate::runlog::read_visits(&dir.join(VISITS_FILE))?;
+    let grid = crate::runlog::read_visit_grid(&dir.join(VISIT_GRID_FILE))?;
+    let ended_at = std::fs::metadata(dir.join(crate::runner::store::STATUS_FILE))
+        .and_then(|m| m.modified())
+        .ok();
     let env_path = dir.join("env.json");
     let env = match std::fs::read_to_string(&env_path) {
         Ok(t) => Some(
@@ -144,7 +178,9 @@ fn read_run(dir: &Path) -> anyhow::Result<RunData> {
         diagnostic: status.and_then(|s| s.diagnostic),
         rows,
         visits,
+        grid,
         env,
+        ended_at,
     })
 }
 
@@ -224,57 +260,131 @@ pub fn merge_dirs(dirs: &[PathBuf]) -> anyhow::Result<Merged> {
             diagnostic: None,
             rows: vec![],
             visits: vec![],
+            grid: None,
             env: None,
+            ended_at: None,
         });
     }
     Ok(Merged { sweep, runs })
 }
 
-fn fmt_stat(x: &[f64]) -> String {
-    if x.is_empty() {
-        return "n/a".into();
-    }
-    let m = stats::mean(x);
-    if x.len() < 2 {
-        return format!("{m:.4}");
-    }
-    let (s, h) = (stats::std(x), stats::ci95_half(x));
-    format!("{m:.4} ± {s:.4} [{:.4}, {:.4}]", m - h, m + h)
+/// What `moc report` is asked to do, in the library's own types.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ReportRequest {
+    /// The output directory (`report.md`, `plots/`, `report.json` go there); its runs are read.
+    pub dir: PathBuf,
+    /// More directories of the same sweep to merge (e.g. shards from other machines).
+    pub merge: Vec<PathBuf>,
+    /// Also write `DIR/report.json`.
+    pub json: bool,
+    /// A claims file to judge (needs `results`).
+    pub claims: Option<PathBuf>,
+    /// A results page to write (figures in the directory of its name without the extension).
+    pub results: Option<PathBuf>,
 }
 
-fn fmt_num(x: f64) -> String {
-    if x.is_finite() {
-        format!("{x:.4}")
-    } else {
-        format!("{x}")
-    }
+/// What [`report`] wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReportOutput {
+    /// `DIR/report.md`.
+    pub report: PathBuf,
+    /// `DIR/report.json`, with `json`.
+    pub json: Option<PathBuf>,
+    /// The results page, with `results`.
+    pub results: Option<PathBuf>,
+    /// Each claim's id and verdict (`holds`, `does not hold`, `inconclusive`, `not judged`).
+    pub verdicts: Vec<(String, &'static str)>,
 }
-
-/// A summary metric: its name and how to read it from a run's [`Finals`].
-type Metric = (&'static str, fn(&Finals) -> f64);
-
-const METRICS: [Metric; 4] = [
-    ("final fractional success", |f| f.fractional_success),
-    ("success rate", |f| f.success_rate),
-    ("mean episode reward", |f| f.reward),
-    ("AUC", |f| f.auc),
-];
 
 /// Writes `dir/report.md` (and `dir/plots/`) from the runs of `dir` and `merge`.
 pub fn write_report(dir: &Path, merge: &[PathBuf]) -> anyhow::Result<()> {
-    let mut dirs = vec![dir.to_path_buf()];
-    dirs.extend(merge.iter().cloned());
+    report(&ReportRequest {
+        dir: dir.to_path_buf(),
+        merge: merge.to_vec(),
+        ..ReportRequest::default()
+    })
+    .map(|_| ())
+}
+
+/// `moc report`: reads every input first (a bad claims file or run directory writes nothing),
+/// then writes the report, `report.json` and the results page as asked.
+pub fn report(req: &ReportRequest) -> anyhow::Result<ReportOutput> {
+    anyhow::ensure!(
+        req.claims.is_none() || req.results.is_some(),
+        "--claims needs --results PAGE: the page the verdicts are written to"
+    );
+    let claims = req
+        .claims
+        .as_deref()
+        .map(claims::read_claims_file)
+        .transpose()?;
+    let mut dirs = vec![req.dir.clone()];
+    dirs.extend(req.merge.iter().cloned());
     let merged = merge_dirs(&dirs)?;
-    let md = render(&merged, dir)?;
-    crate::runner::store::write_atomic(&dir.join("report.md"), md.as_bytes())
+    let settings = Settings::default();
+    let analysis = analysis::analyse(&merged, &settings);
+    let md = render(&merged, &analysis, &req.dir)?;
+    let report_path = req.dir.join("report.md");
+    crate::runner::store::write_atomic(&report_path, md.as_bytes())?;
+    let json = if req.json {
+        let path = req.dir.join("report.json");
+        let doc = json::to_json(&merged.sweep.name, &analysis, &settings);
+        crate::runner::store::write_atomic(&path, serde_json::to_string_pretty(&doc)?.as_bytes())?;
+        Some(path)
+    } else {
+        None
+    };
+    let mut verdicts = vec![];
+    if let Some(page) = &req.results {
+        let provenance = results::Provenance::detect();
+        let outcomes = results::write_results(
+            &results::ResultsInput {
+                merged: &merged,
+                analysis: &analysis,
+                settings: &settings,
+                claims: claims.as_ref().map_or(&[], |c| &c.claims[..]),
+                notes: claims.as_ref().and_then(|c| c.notes.as_deref()),
+                claims_file: req.claims.as_deref(),
+                dirs: &dirs,
+                provenance: &provenance,
+            },
+            page,
+        )?;
+        verdicts = outcomes
+            .iter()
+            .map(|o| (o.claim().id.clone(), o.label()))
+            .collect();
+    }
+    Ok(ReportOutput {
+        report: report_path,
+        json,
+        results: req.results.clone(),
+        verdicts,
+    })
+}
+
+/// The colour of each method in every figure: its position in the sweep.
+fn color_of(merged: &Merged) -> impl Fn(&str) -> plotters::style::RGBColor + '_ {
+    |m: &str| {
+        plots::method_color(
+            merged
+                .sweep
+                .methods
+                .iter()
+                .position(|x| x == m)
+                .unwrap_or(0),
+        )
+    }
 }
 
 /// Renders the report (writing the plots under `dir/plots`) and returns the markdown.
-pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
+pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Result<String> {
     let sweep = &merged.sweep;
     let plot_dir = dir.join("plots");
     std::fs::create_dir_all(&plot_dir)
         .with_context(|| format!("{}: cannot create", plot_dir.display()))?;
+    let out = |name: &str| -> (PathBuf, String) { (plot_dir.clone(), name.to_string()) };
+    let colors = color_of(merged);
     let done = merged.runs.values().filter(|r| r.finished()).count();
     let failed_count = merged
         .runs
@@ -292,54 +402,57 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
         merged.runs.len() - done - failed_count,
         sweep.budget
     );
-    let _ = writeln!(
-        md,
-        "Numbers are over seeds, from each finished run's last evaluation: mean ± standard \
-         deviation [95% confidence interval of the mean, Student t]. AUC is the area under the \
-         fractional-success curve divided by its width (mean success over training).\n"
-    );
+    let _ = writeln!(md, "{}\n", tables::LEGEND);
     let mut plot_errors = Vec::new();
-    for task in &sweep.tasks {
-        let _ = writeln!(md, "## Task `{task}`\n");
-        let by_method: Vec<(&String, Vec<&RunData>)> = sweep
-            .methods
-            .iter()
-            .map(|m| {
-                let mut runs: Vec<&RunData> = merged
-                    .runs
-                    .values()
-                    .filter(|r| &r.plan.task == task && &r.plan.method == m)
-                    .collect();
-                runs.sort_by_key(|r| r.plan.seed);
-                (m, runs)
-            })
-            .collect();
-        let _ = writeln!(
-            md,
-            "| method | seeds done | {} |",
-            METRICS.map(|m| m.0).join(" | ")
-        );
-        let _ = writeln!(md, "|---|---|{}", "---|".repeat(METRICS.len()));
-        let finals_of =
-            |runs: &[&RunData]| -> Vec<Finals> { runs.iter().filter_map(|r| r.finals()).collect() };
-        for (m, runs) in &by_method {
-            let f = finals_of(runs);
-            let cells: Vec<String> = METRICS
-                .iter()
-                .map(|(_, get)| fmt_stat(&f.iter().map(get).collect::<Vec<_>>()))
-                .collect();
+    let figure = |md: &mut String,
+                  errors: &mut Vec<String>,
+                  name: &str,
+                  alt: &str,
+                  r: Result<(), String>| match r {
+        Ok(()) => {
             let _ = writeln!(
                 md,
-                "| {m} | {}/{} | {} |",
-                f.len(),
-                runs.len(),
-                cells.join(" | ")
+                "![{alt}](plots/{name}.svg)\n\n[PNG](plots/{name}.png)\n"
             );
         }
-        let points: Vec<String> = by_method
+        Err(e) => errors.push(format!("{name}: {e}")),
+    };
+    if sweep.tasks.len() > 1 {
+        let _ = writeln!(md, "## All tasks\n");
+        md.push_str(&tables::aggregate_tables(analysis, "###"));
+    }
+    if !analysis.aggregate.is_empty() {
+        let (d, name) = out("profiles");
+        let r = plots::profiles(
+            PlotOut {
+                dir: &d,
+                name: &name,
+                svg: true,
+            },
+            sweep.tasks.len(),
+            &analysis.aggregate,
+            &colors,
+        );
+        let _ = writeln!(
+            md,
+            "### Performance profiles\n\nFraction of runs (over all tasks) scoring above each \
+             threshold, with 95% bootstrap bands.\n"
+        );
+        figure(&mut md, &mut plot_errors, &name, "performance profiles", r);
+    }
+    for t in &analysis.per_task {
+        let task = &t.task;
+        let _ = writeln!(md, "## Task `{task}`\n");
+        md.push_str(&tables::task_tables(t, analysis.reference.as_deref(), "###"));
+        let points: Vec<String> = sweep
+            .methods
             .iter()
-            .filter_map(|(m, runs)| {
-                let p = &runs.first()?.plan.point;
+            .filter_map(|m| {
+                let plan = merged
+                    .runs
+                    .values()
+                    .find(|r| &r.plan.task == task && &r.plan.method == m)?;
+                let p = &plan.plan.point;
                 (!p.is_empty()).then(|| {
                     let kv: Vec<String> = p.iter().map(|(k, v)| format!("{k} = {v}")).collect();
                     format!("- `{m}`: {}", kv.join(", "))
@@ -347,132 +460,119 @@ pub fn render(merged: &Merged, dir: &Path) -> anyhow::Result<String> {
             })
             .collect();
         if !points.is_empty() {
-            let _ = writeln!(md, "\nSweep points:\n\n{}", points.join("\n"));
+            let _ = writeln!(md, "Sweep points:\n\n{}\n", points.join("\n"));
         }
-        md.push('\n');
-        if let Some(reference) = &sweep.reference {
-            let ref_runs = by_method
-                .iter()
-                .find(|(m, _)| *m == reference)
-                .map(|(_, r)| finals_of(r))
-                .unwrap_or_default();
-            let _ = writeln!(md, "### Welch t-test against `{reference}`\n");
-            let _ = writeln!(md, "| method | metric | difference | t | df | p |");
-            let _ = writeln!(md, "|---|---|---|---|---|---|");
-            for (m, runs) in &by_method {
-                if *m == reference {
-                    continue;
-                }
-                let f = finals_of(runs);
-                for (name, get) in METRICS {
-                    let a: Vec<f64> = f.iter().map(get).collect();
-                    let b: Vec<f64> = ref_runs.iter().map(get).collect();
-                    match stats::welch(&a, &b) {
-                        Ok(w) => {
-                            let _ = writeln!(
-                                md,
-                                "| {m} | {name} | {} | {} | {} | {} |",
-                                fmt_num(w.difference),
-                                fmt_num(w.t),
-                                fmt_num(w.df),
-                                fmt_num(w.p)
-                            );
-                        }
-                        Err(why) => {
-                            let _ = writeln!(md, "| {m} | {name} | n/a ({why}) | | | |");
-                        }
-                    }
-                }
-            }
-            md.push('\n');
-        }
-        // Plots.
         let stem = crate::runner::manifest::sanitize(task);
-        let layout = by_method
-            .iter()
-            .flat_map(|(_, r)| r.iter())
+        let (d, name) = out(&format!("{stem}-curves"));
+        let r = plots::curves(
+            PlotOut {
+                dir: &d,
+                name: &name,
+                svg: true,
+            },
+            task,
+            &t.curves,
+            &colors,
+        );
+        let _ = writeln!(
+            md,
+            "### Learning curves\n\nIQM over the finished seeds at every evaluation (the first at \
+             env step 0, before training), with 95% bootstrap bands.\n"
+        );
+        figure(&mut md, &mut plot_errors, &name, &format!("learning curves of {task}"), r);
+        let layout = merged
+            .runs
+            .values()
+            .filter(|r| &r.plan.task == task)
             .find_map(|r| r.env.as_ref().and_then(|e| e.layout.clone()));
-        let curves: Vec<(String, Vec<Vec<Row>>)> = by_method
-            .iter()
-            .map(|(m, runs)| {
-                (
-                    m.to_string(),
-                    runs.iter()
-                        .filter(|r| r.finished())
-                        .map(|r| r.rows.clone())
-                        .collect(),
-                )
-            })
-            .collect();
-        let name = format!("{stem}-curves");
-        match plots::curves(&plot_dir, &name, task, &curves) {
-            Ok(()) => {
-                let _ = writeln!(
-                    md,
-                    "### Learning curves\n\n![learning curves of {task}](plots/{name}.svg)\n\n[PNG](plots/{name}.png)\n"
-                );
-            }
-            Err(e) => plot_errors.push(format!("{name}: {e}")),
-        }
-        if let Some(layout) = &layout {
-            let mut heat = String::new();
-            let mut goals = String::new();
-            for (m, runs) in &by_method {
-                let of_kind = |kind: VisitKind| -> Vec<&VisitLine> {
-                    runs.iter()
-                        .flat_map(|r| r.visits.iter())
-                        .filter(|v| v.kind == kind)
-                        .collect()
-                };
-                let (steps, episodes) = (of_kind(VisitKind::Step), of_kind(VisitKind::Episode));
-                if steps.is_empty() && episodes.is_empty() {
-                    continue;
-                }
-                let mstem = crate::runner::manifest::sanitize(m);
-                let name = format!("{stem}-{mstem}-visits");
-                match plots::heatmap(&plot_dir, &name, &format!("{task}: {m}"), layout, &steps) {
-                    Ok(()) => {
-                        let _ = writeln!(
-                            heat,
-                            "![state visits of {m}](plots/{name}.svg) [PNG](plots/{name}.png)\n"
-                        );
-                    }
-                    Err(e) => plot_errors.push(format!("{name}: {e}")),
-                }
-                if episodes
-                    .iter()
-                    .any(|v| v.goal.as_ref().is_some_and(|g| g.len() >= 2))
-                {
-                    let name = format!("{stem}-{mstem}-subgoals");
-                    match plots::subgoals(
-                        &plot_dir,
-                        &name,
-                        &format!("{task}: {m}"),
-                        layout,
-                        &episodes,
-                    ) {
-                        Ok(()) => {
-                            let _ = writeln!(
-                                goals,
-                                "![subgoals of {m}](plots/{name}.svg) [PNG](plots/{name}.png)\n"
-                            );
+        let Some(layout) = layout else { continue };
+        let mut heat = String::new();
+        let mut goals = String::new();
+        let mut no_grid = vec![];
+        for m in &sweep.methods {
+            let runs = analysis::finished(merged, task, m);
+            let mstem = crate::runner::manifest::sanitize(m);
+            let mut sum: Option<VisitGrid> = None;
+            for r in &runs {
+                match (&mut sum, &r.grid) {
+                    (_, None) => no_grid.push(r.plan.id.clone()),
+                    (None, Some(g)) => sum = Some(g.clone()),
+                    (Some(s), Some(g)) => {
+                        if let Err(e) = s.merge(g) {
+                            plot_errors.push(format!("{}: {e:#}", r.plan.id));
                         }
-                        Err(e) => plot_errors.push(format!("{name}: {e}")),
                     }
                 }
             }
-            if !heat.is_empty() {
+            if let Some(grid) = sum {
+                let (d, name) = out(&format!("{stem}-{mstem}-visits"));
+                let from = if grid.from_env_steps > 0 {
+                    format!(", from env step {} on", grid.from_env_steps)
+                } else {
+                    String::new()
+                };
+                let title = format!(
+                    "{task}: {m}: positions at every training step ({} runs, {} steps{from})",
+                    runs.len(),
+                    grid.steps
+                );
+                let r = plots::heatmap(
+                    PlotOut {
+                        dir: &d,
+                        name: &name,
+                        svg: true,
+                    },
+                    &title,
+                    &layout,
+                    &grid,
+                );
+                figure(&mut heat, &mut plot_errors, &name, &format!("state visits of {m}"), r);
+            }
+            let episodes: Vec<&VisitLine> = runs
+                .iter()
+                .flat_map(|r| r.visits.iter())
+                .filter(|v| v.kind == VisitKind::Episode)
+                .collect();
+            if episodes
+                .iter()
+                .any(|v| v.goal.as_ref().is_some_and(|g| g.len() >= 2))
+            {
+                let (d, name) = out(&format!("{stem}-{mstem}-subgoals"));
+                let r = plots::subgoals(
+                    PlotOut {
+                        dir: &d,
+                        name: &name,
+                        svg: true,
+                    },
+                    &format!("{task}: {m}: goals of sampled training episodes"),
+                    &layout,
+                    &episodes,
+                );
+                figure(&mut goals, &mut plot_errors, &name, &format!("subgoals of {m}"), r);
+            }
+        }
+        if !heat.is_empty() || !no_grid.is_empty() {
+            let _ = writeln!(
+                md,
+                "### State visitation\n\nTop-down positions of the agent (or fingertips and \
+                 blocks) at every training step of every env copy, summed over the finished \
+                 seeds: the first vs the last third of the budget, each cell's share of that \
+                 third's steps on one log colour scale.\n\n{heat}"
+            );
+            if !no_grid.is_empty() {
                 let _ = writeln!(
                     md,
-                    "### State visitation (top-down, sampled training steps; early vs late third of training)\n\n{heat}"
+                    "Runs without a visit grid (written before runs counted every step): {}.\n",
+                    no_grid.join(", ")
                 );
             }
-            if !goals.is_empty() {
-                let _ = writeln!(
-                    md,
-                    "### Generated subgoals over training (colour: early = dark, late = bright)\n\n{goals}"
-                );
-            }
+        }
+        if !goals.is_empty() {
+            let _ = writeln!(
+                md,
+                "### Generated subgoals over training\n\nThe planned goal of sampled training \
+                 episodes, coloured by env steps.\n\n{goals}"
+            );
         }
     }
     let failed: Vec<&RunData> = merged

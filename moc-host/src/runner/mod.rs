@@ -341,7 +341,7 @@ fn execute(plan: &RunPlan, spec: &EnvSpec, dir: &Path, bar: &ProgressBar) -> any
         }
     }
     store::write_status(dir, RunState::Running, None)?;
-    let sampling = VisitSampling::for_run(plan.budget, plan.n_envs, spec.episode_length);
+    let sampling = VisitSampling::for_run(plan.budget, plan.n_envs, spec);
     let log = RunLog::open(dir, resume.as_ref().map(|c| &c.log), sampling)?;
     let mut observer = RunObserver {
         dir,

@@ -168,8 +168,8 @@ pub fn run_train(opts: &TrainOptions) -> anyhow::Result<TrainSummary> {
             train(&spec, None, &mut Progress)
         }
         Some(dir) => {
-            let episode_length = crate::runner::manifest::env_spec(&spec.env)?.episode_length;
-            let sampling = VisitSampling::for_run(spec.budget, spec.n_envs, episode_length);
+            let env_spec = crate::runner::manifest::env_spec(&spec.env)?;
+            let sampling = VisitSampling::for_run(spec.budget, spec.n_envs, &env_spec);
             let mut obs = LogObserver(RunLog::open(dir, None, sampling)?);
             let summary = train(&spec, None, &mut obs)?;
             obs.0.sync()?;

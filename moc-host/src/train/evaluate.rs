@@ -20,6 +20,16 @@ impl Trainer<'_> {
                     && self.eval_rows.last().map(|r| r.env_steps) != Some(self.env_steps)))
     }
 
+    /// Whether the run starts with an evaluation at env step 0 (the untrained agent, so a
+    /// learning curve starts at 0): with periodic evaluations, on a fresh run (a resumed run
+    /// has that row in its checkpoint already).
+    pub(super) fn evaluation_at_start_due(&self) -> bool {
+        self.spec.eval_episodes > 0
+            && self.spec.eval_every > 0
+            && self.env_steps == 0
+            && self.eval_rows.is_empty()
+    }
+
     /// Evaluates now and reports the row.
     pub(super) fn evaluate_now(&mut self) -> anyhow::Result<()> {
         let mut row = self.evaluate(self.eval_rows.len() as u64)?;

@@ -8,8 +8,9 @@
 //!    finished episode (`end_episode`); observations, actions and rewards are checked finite.
 //! 2. [`update`]: the agent learns from the rollout, then the curriculum's outer step
 //!    (`after_learn`, MOC's Algorithm 1 step 6) runs on the same rollout.
-//! 3. [`evaluate`]: every `eval_every` env steps (and at the end), deterministic episodes on
-//!    the env's own task distribution.
+//! 3. [`evaluate`]: at env step 0 (before any training: learning curves start there), every
+//!    `eval_every` env steps and at the end, deterministic episodes on the env's own task
+//!    distribution.
 //! 4. [`checkpoint`]: every `checkpoint_every` env steps, the complete state, including each
 //!    copy's running episode (so a checkpoint never changes training, and a resumed run is the
 //!    uninterrupted one).
@@ -69,7 +70,8 @@ pub struct RunSpec {
     pub seed: u64,
     /// Env copies stepped together.
     pub n_envs: usize,
-    /// Evaluation period in env steps (0: only a final evaluation).
+    /// Evaluation period in env steps, with a first evaluation at env step 0 (0: only a final
+    /// evaluation).
     pub eval_every: u64,
     /// Episodes per evaluation (0: no evaluation).
     pub eval_episodes: usize,
@@ -318,6 +320,9 @@ impl<'a> Trainer<'a> {
 
     /// Rollout, update, evaluation and checkpoint until the budget is spent.
     fn run(mut self) -> anyhow::Result<TrainSummary> {
+        if self.evaluation_at_start_due() {
+            self.evaluate_now()?;
+        }
         while self.env_steps < self.spec.budget {
             let steps_before = self.env_steps;
             let finished = self.collect_rollout()?;
