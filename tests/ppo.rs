@@ -61,7 +61,10 @@ fn same_spec_twice_gives_identical_eval_rows() {
     spec.eval_episodes = 5;
     let a = train(&spec, None, &mut NoObserver).unwrap();
     let b = train(&spec, None, &mut NoObserver).unwrap();
-    assert_eq!(a.eval_rows.len(), 3);
+    // A first evaluation of the untrained agent at step 0 (learning curves start there), then
+    // one every 1024 steps; the last one is the end of the budget.
+    let steps: Vec<u64> = a.eval_rows.iter().map(|r| r.env_steps).collect();
+    assert_eq!(steps, [0, 1024, 2048, 3072]);
     for (x, y) in a.eval_rows.iter().zip(&b.eval_rows) {
         assert!(x.same_outcome(y), "{x:?} vs {y:?}");
     }
@@ -73,6 +76,16 @@ fn same_spec_twice_gives_identical_eval_rows() {
     other.seed = 6;
     let c = train(&other, None, &mut NoObserver).unwrap();
     assert!(!a.eval_rows[0].same_outcome(&c.eval_rows[0]));
+    // Evaluations run on their own env copy with their own seeds: the step-0 and periodic ones
+    // leave training exactly as a run with only the final evaluation.
+    let mut final_only = spec.clone();
+    final_only.eval_every = 0;
+    let d = train(&final_only, None, &mut NoObserver).unwrap();
+    assert_eq!(d.eval_rows.len(), 1);
+    assert_eq!(
+        a.mean_reward_last20.to_bits(),
+        d.mean_reward_last20.to_bits()
+    );
 }
 
 #[derive(Default)]
@@ -228,8 +241,14 @@ fn moc_train_cli_writes_metrics_and_prints_json() {
     }
     assert_eq!(last["env_steps"], 512);
     let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 3, "{csv}");
-    assert!(csv.starts_with("env_steps,mean_episode_reward"));
+    assert!(csv.starts_with("env_steps,mean_episode_reward"), "{csv}");
+    // One row per evaluation: the untrained agent at step 0, every 256 steps, the end.
+    let steps: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(steps, ["0", "256", "512"], "{csv}");
 }
 
 /// RL-Zoo settings on classic/pendulum, 100k steps, 3 seeds (takes minutes: run with
