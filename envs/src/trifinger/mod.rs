@@ -1,12 +1,25 @@
-//! TriFinger manipulation tasks after CausalWorld, on rapier3d: `trifinger/reaching`,
-//! `trifinger/pushing`, `trifinger/picking`, `trifinger/pick_and_place`, `trifinger/stacking2`.
+//! TriFinger manipulation tasks faithful to CausalWorld 1.2, on rapier3d:
+//! `trifinger/reaching`, `trifinger/pushing`, `trifinger/picking`, `trifinger/pick_and_place`,
+//! `trifinger/stacking2`.
 //!
-//! Actions in `[-1, 1]^9` map affinely onto the joint limits and become PD targets held for
-//! `SKIP_FRAME` physics steps at 250 Hz. Goals and initial block poses are cylindrical
-//! `[r, theta, z, yaw]` (CausalWorld's space A); reaching sets fingertip goals `[r, theta, z]` x 3
-//! and initial joint positions.
+//! Term for term after CausalWorld's source (`envs/causalworld.py`, `envs/robot/*`,
+//! `task_generators/*.py`): 250 Hz physics with `skip_frame` physics steps per action; actions
+//! in `[-1, 1]^9` map onto the joint bounds and become PD targets; observations in CausalWorld's
+//! order, normalised by default; rewards `(sum w_i term_i + w_frac goal_reward) * dt`; tasks
+//! from `space_a`, resampled on the schedule the config names. `docs/envs.md` lists every
+//! item with its source and what still differs.
+//!
+//! Task vectors: block starts and goals are `[r, theta, z, yaw]` per block (cylindrical, as
+//! CausalWorld's `cylindrical_position` and `euler_orientation` interventions); stacking2's
+//! goal is the tower's `[r, theta, z, yaw]` with `z` its centre; reaching's goal is
+//! `[r, theta, z]` per fingertip and its start the nine joint positions.
 
+pub mod hulls;
+pub mod obs;
+pub mod robot;
 pub mod sim;
+pub mod task;
+pub mod trace;
 
 use moc_api::env::{Layout, SnapshotRole};
 use moc_api::rand::{Rng, RngCore, SeedableRng};
@@ -15,120 +28,162 @@ use moc_api::{
     BoxSpace, EnvConfig, EnvSpec, Environment, Info, MocError, Result, StateSnapshot, Step,
     TaskSpec,
 };
+use obs::ObsWriter;
 use rapier3d::prelude::{Rotation, Vector};
 use serde::{Deserialize, Serialize};
-use sim::{BLOCK_HALF, BlockInit, DIVIDER_HALF, Sim};
+use sim::{BlockInit, Sim, SimParams};
 use std::f32::consts::PI;
+use std::sync::Mutex;
+pub use task::{BLOCK_HALF, GoalShape, Task, from_cylindrical};
 
-/// Largest radius of block centres and goals (m).
-pub const MAX_BLOCK_RADIUS: f32 = 0.12;
-/// Largest radius of fingertip goals (m).
-pub const MAX_TIP_RADIUS: f32 = 0.18;
-
-/// The five tasks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Task {
-    /// Move the three fingertips to three goal points.
-    Reaching,
-    /// Push a cube to a goal pose on the floor.
-    Pushing,
-    /// Lift a cube to a goal pose in the air.
-    Picking,
-    /// Carry a cube over a fixed dividing block to the other side.
-    PickAndPlace,
-    /// Build a two-cube tower.
-    Stacking2,
+/// Which defaults the unset fields of a [`TriFingerConfig`] take.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Setting {
+    /// CausalWorld's constructor defaults: `skip_frame` 10, normalised observations, the task
+    /// generator's reward weights, the goal never resampled (the generator's default goal).
+    #[default]
+    Causalworld,
+    /// The paper's runs: `skip_frame` 3, goals resampled every 2 episodes (stacking2: every
+    /// episode), the weights of CausalWorld's `scripts/reproduce_experiments.py`.
+    Paper,
 }
 
-impl Task {
-    /// Registered name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Task::Reaching => "trifinger/reaching",
-            Task::Pushing => "trifinger/pushing",
-            Task::Picking => "trifinger/picking",
-            Task::PickAndPlace => "trifinger/pick_and_place",
-            Task::Stacking2 => "trifinger/stacking2",
-        }
-    }
-
-    /// CausalWorld's episode length at skip_frame 10.
-    pub fn default_episode_length(self) -> usize {
-        match self {
-            Task::Reaching => 125,
-            Task::Pushing | Task::Picking => 250,
-            Task::PickAndPlace | Task::Stacking2 => 500,
-        }
-    }
-
-    /// Number of movable blocks.
-    pub fn n_blocks(self) -> usize {
-        match self {
-            Task::Reaching => 0,
-            Task::Stacking2 => 2,
-            _ => 1,
-        }
-    }
-
-    /// Observation dimension (CausalWorld's structured observation).
-    pub fn obs_dim(self) -> usize {
-        28 + 17 * self.n_blocks()
-            + match self {
-                Task::Reaching => 9,
-                Task::PickAndPlace => 22,
-                _ => 11 * self.n_blocks(),
-            }
-    }
-}
-
-/// `[r, theta, z]` to Cartesian.
-pub fn from_cylindrical(r: f32, theta: f32, z: f32) -> Vector {
-    Vector::new(r * theta.cos(), r * theta.sin(), z)
-}
-
-fn yaw_of(q: Rotation) -> f32 {
-    (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-}
-
-fn cylindrical(p: Vector) -> [f32; 3] {
-    [(p.x * p.x + p.y * p.y).sqrt(), p.y.atan2(p.x), p.z]
-}
-
-/// World AABB `(min, max)` of a box with half extents `h` at `pos`, `rot`.
-fn aabb(pos: Vector, rot: Rotation, h: [f32; 3]) -> (Vector, Vector) {
-    let m = rapier3d::math::Matrix::from_quat(rot);
-    let mut e = Vector::ZERO;
-    for (j, hj) in h.iter().enumerate() {
-        e += m.col(j).abs() * *hj;
-    }
-    (pos - e, pos + e)
-}
-
-fn overlap(a: (Vector, Vector), b: (Vector, Vector)) -> f32 {
-    let d = (a.1.min(b.1) - a.0.max(b.0)).max(Vector::ZERO);
-    d.x * d.y * d.z
-}
-
-fn space(low: &[f32], high: &[f32], reps: usize) -> BoxSpace {
-    BoxSpace::new(low.repeat(reps), high.repeat(reps)).expect("static bounds")
-}
-
-/// Config shared by the TriFinger tasks.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// Config of a TriFinger task (every field optional: unset fields follow `setting`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TriFingerConfig {
-    /// Steps after which an episode is truncated (0: CausalWorld's length for the task).
+    /// `causalworld` (default) or `paper`.
+    pub setting: Setting,
+    /// Physics steps of 1/250 s per action (CausalWorld's `skip_frame`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub skip_frame: Option<usize>,
+    /// CausalWorld's `normalize_observations`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub normalize_observations: Option<bool>,
+    /// `sample_task` draws a new task every this many episodes; 0 never (the default task).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goal_resample_every: Option<usize>,
+    /// `dense_reward_weights`, one per term of the task's `_calculate_dense_rewards`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dense_reward_weights: Option<Vec<f32>>,
+    /// `fractional_reward_weight`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fractional_reward_weight: Option<f32>,
+    /// `activate_sparse_reward`: reward 1 on success, else 0 (still times dt).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sparse_reward: Option<bool>,
+    /// Steps per episode (CausalWorld's `max_episode_length`); default its rule.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub episode_length: Option<usize>,
+    /// Velocity solver iterations per physics step (rapier).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub solver_iterations: Option<usize>,
+}
+
+/// A config with every field resolved.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Settings {
+    /// Physics steps per action.
+    pub skip_frame: usize,
+    /// Normalised observations.
+    pub normalize_observations: bool,
+    /// Resampling period in episodes (0: never).
+    pub goal_resample_every: usize,
+    /// Dense reward weights.
+    pub dense_reward_weights: Vec<f32>,
+    /// Weight of the goal reward.
+    pub fractional_reward_weight: f32,
+    /// Sparse reward.
+    pub sparse_reward: bool,
+    /// Steps per episode.
     pub episode_length: usize,
-    /// Velocity solver iterations per physics step (speed versus contact stiffness).
+    /// Seconds CausalWorld's time-left observation counts down from.
+    pub episode_seconds: f64,
+    /// Solver iterations.
     pub solver_iterations: usize,
 }
 
-impl Default for TriFingerConfig {
-    fn default() -> Self {
-        Self {
-            episode_length: 0,
-            solver_iterations: 2,
+/// Seconds per env step as CausalWorld computes them (`self.dt = self._simulation_time *
+/// self._skip_frame` with `_simulation_time = 1. / 250`), in double precision like Python.
+pub fn step_seconds(skip_frame: usize) -> f64 {
+    1.0 / 250.0 * skip_frame as f64
+}
+
+/// Velocity solver iterations when the config leaves them out.
+pub const DEFAULT_SOLVER_ITERATIONS: usize = 4;
+
+impl TriFingerConfig {
+    /// The config of `task` resolved against its setting; an error names the bad field.
+    pub fn resolve(&self, task: Task) -> Result<Settings> {
+        let name = task.name();
+        let paper = self.setting == Setting::Paper;
+        let skip_frame = self.skip_frame.unwrap_or(if paper { 3 } else { 10 });
+        if skip_frame == 0 {
+            return Err(MocError::invalid(format!(
+                "env `{name}`: skip_frame must be at least 1"
+            )));
         }
+        let (paper_dense, paper_frac) = task.paper_weights();
+        let dense = self.dense_reward_weights.clone().unwrap_or_else(|| {
+            if paper {
+                paper_dense.to_vec()
+            } else {
+                task.default_dense_weights().to_vec()
+            }
+        });
+        let n_terms = task.default_dense_weights().len();
+        if dense.len() != n_terms || dense.iter().any(|w| !w.is_finite()) {
+            return Err(MocError::invalid(format!(
+                "env `{name}`: dense_reward_weights must be {n_terms} finite numbers (one per term of its _calculate_dense_rewards), got {dense:?}"
+            )));
+        }
+        let frac = self.fractional_reward_weight.unwrap_or(if paper {
+            paper_frac
+        } else {
+            task.default_fractional_weight()
+        });
+        if !frac.is_finite() {
+            return Err(MocError::invalid(format!(
+                "env `{name}`: fractional_reward_weight must be finite, got {frac}"
+            )));
+        }
+        // `CausalWorld.__init__`: `int(task.get_default_max_episode_length() / self.dt)`.
+        let dt = step_seconds(skip_frame);
+        let default_length = (task.episode_seconds() / dt) as usize;
+        let episode_length = match self.episode_length {
+            Some(0) => {
+                return Err(MocError::invalid(format!(
+                    "env `{name}`: episode_length must be at least 1 (leave it out for CausalWorld's {default_length})"
+                )));
+            }
+            Some(n) => n,
+            None => default_length,
+        };
+        let solver_iterations = self.solver_iterations.unwrap_or(DEFAULT_SOLVER_ITERATIONS);
+        if solver_iterations == 0 {
+            return Err(MocError::invalid(format!(
+                "env `{name}`: solver_iterations must be at least 1"
+            )));
+        }
+        Ok(Settings {
+            skip_frame,
+            normalize_observations: self.normalize_observations.unwrap_or(true),
+            goal_resample_every: self.goal_resample_every.unwrap_or(match (paper, task) {
+                (false, _) => 0,
+                (true, Task::Stacking2) => 1,
+                (true, _) => 2,
+            }),
+            dense_reward_weights: dense,
+            fractional_reward_weight: frac,
+            sparse_reward: self.sparse_reward.unwrap_or(false),
+            episode_length,
+            episode_seconds: match self.episode_length {
+                Some(n) => n as f64 * dt,
+                None => task.episode_seconds(),
+            },
+            solver_iterations,
+        })
     }
 }
 
@@ -136,26 +191,13 @@ macro_rules! trifinger_task {
     ($config:ident, $name:literal, $task:expr, $doc:literal) => {
         #[doc = $doc]
         #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-        #[serde(default, deny_unknown_fields)]
-        pub struct $config {
-            /// Steps after which an episode is truncated (0: CausalWorld's length).
-            pub episode_length: usize,
-            /// Velocity solver iterations per physics step (0: the default, 2).
-            pub solver_iterations: usize,
-        }
+        #[serde(transparent)]
+        pub struct $config(pub TriFingerConfig);
 
         #[typetag::serde(name = $name)]
         impl EnvConfig for $config {
             fn build(&self) -> Result<Box<dyn Environment>> {
-                let c = TriFingerConfig {
-                    episode_length: self.episode_length,
-                    solver_iterations: if self.solver_iterations == 0 {
-                        2
-                    } else {
-                        self.solver_iterations
-                    },
-                };
-                Ok(Box::new(TriFinger::new($task, c)?))
+                Ok(Box::new(TriFinger::new($task, &self.0)?))
             }
         }
 
@@ -167,128 +209,246 @@ trifinger_task!(
     ReachingConfig,
     "trifinger/reaching",
     Task::Reaching,
-    "TriFinger: move three fingertips to goal points (CausalWorld reaching)"
+    "TriFinger (CausalWorld 1.2 reaching): move three fingertips to goal points"
 );
 trifinger_task!(
     PushingConfig,
     "trifinger/pushing",
     Task::Pushing,
-    "TriFinger: push a 6.5 cm cube to a goal pose on the floor"
+    "TriFinger (CausalWorld 1.2 pushing): push a 6.5 cm cube to a goal pose on the floor"
 );
 trifinger_task!(
     PickingConfig,
     "trifinger/picking",
     Task::Picking,
-    "TriFinger: lift a 6.5 cm cube to a goal pose in the air"
+    "TriFinger (CausalWorld 1.2 picking): lift a 6.5 cm cube to a goal height"
 );
 trifinger_task!(
     PickAndPlaceConfig,
     "trifinger/pick_and_place",
     Task::PickAndPlace,
-    "TriFinger: carry a cube over a fixed dividing block to a goal"
+    "TriFinger (CausalWorld 1.2 pick_and_place): carry a cube over a wall to a goal"
 );
 trifinger_task!(
     Stacking2Config,
     "trifinger/stacking2",
     Task::Stacking2,
-    "TriFinger: stack two cubes into a goal tower"
+    "TriFinger (CausalWorld 1.2 stacking2): stack two cubes into a goal tower"
 );
+
+fn space(low: &[f32], high: &[f32], reps: usize) -> BoxSpace {
+    BoxSpace::new(low.repeat(reps), high.repeat(reps)).expect("static bounds")
+}
+
+/// `(goal, initial_state)` spaces of `task` (CausalWorld's `space_a`).
+pub fn task_spaces(task: Task) -> (BoxSpace, BoxSpace) {
+    use task::*;
+    let h = BLOCK_HALF;
+    let floor = space(
+        &[0.0, -PI, h, -PI],
+        &[SPACE_A_RADIUS, PI, h, PI],
+        1,
+    );
+    let lifted = |n| space(&[0.0, -PI, h, -PI], &[SPACE_A_RADIUS, PI, SPACE_A_HEIGHT, PI], n);
+    match task {
+        // Goals: `goal_60/120/300` cylindrical positions, up to the default `goal_300` height
+        // (0.16, above space_a's 0.15); start: the robot's joint bounds (space_a's
+        // `joint_positions` box excludes the rest pose, so the robot's own range).
+        Task::Reaching => (
+            space(
+                &[0.0, -PI, GOAL_SPHERE_RADIUS],
+                &[SPACE_A_RADIUS, PI, REACHING_DEFAULT_TOP],
+                3,
+            ),
+            space(&robot::JOINT_LOW, &robot::JOINT_HIGH, 3),
+        ),
+        Task::Pushing => (floor.clone(), floor),
+        // Picking's goal is always above the centre (`_handle_contradictory_interventions`
+        // zeroes its radius and angle).
+        Task::Picking => (
+            space(
+                &[0.0, 0.0, PICKING_GOAL_HEIGHT[0], -PI],
+                &[0.0, 0.0, PICKING_GOAL_HEIGHT[1], PI],
+                1,
+            ),
+            lifted(1),
+        ),
+        // Either side of the wall; the sectors and the sides are checked at reset.
+        Task::PickAndPlace => {
+            let s = space(
+                &[PICK_AND_PLACE_RADIUS[0], -PICK_AND_PLACE_SECTOR[1], h, -PI],
+                &[PICK_AND_PLACE_RADIUS[1], PICK_AND_PLACE_SECTOR[1], h, PI],
+                1,
+            );
+            (s.clone(), s)
+        }
+        Task::Stacking2 => (
+            space(
+                &[0.0, -PI, TOWER_HEIGHT, -PI],
+                &[SPACE_A_RADIUS, PI, TOWER_HEIGHT, PI],
+                1,
+            ),
+            lifted(2),
+        ),
+    }
+}
+
+/// The task generator's default task: its constructor's block poses and goal.
+pub fn default_task(task: Task) -> TaskSpec {
+    use task::*;
+    let h = BLOCK_HALF;
+    let rest: Vec<f32> = (0..9).map(|k| robot::REST_POSE[k % 3]).collect();
+    let cyl = |x: f32, y: f32, z: f32| {
+        let c = cylindrical(Vector::new(x, y, z));
+        [c[0], c[1], c[2], 0.0]
+    };
+    let (initial, goal): (Vec<f32>, Vec<f32>) = match task {
+        // `default_goal_60/120/300` = (0, 0, 0.10 / 0.13 / 0.16).
+        Task::Reaching => (
+            rest,
+            vec![0.0, 0.0, 0.10, 0.0, 0.0, 0.13, 0.0, 0.0, 0.16],
+        ),
+        // `tool_block_position=[0, -0.08, 0.0325]`, `goal_block_position=[0, 0.08, 0.0325]`.
+        Task::Pushing => (cyl(0.0, -0.08, h).to_vec(), cyl(0.0, 0.08, h).to_vec()),
+        // `tool_block_position=[0, 0, 0.0325]`, `goal_height=0.15`.
+        Task::Picking => (cyl(0.0, 0.0, h).to_vec(), vec![0.0, 0.0, 0.15, 0.0]),
+        // `tool_block_position=[0, -0.09, 0.0325]`, `goal_block_position=[0, 0.09, 0.0325]`.
+        Task::PickAndPlace => (cyl(0.0, -0.09, h).to_vec(), cyl(0.0, 0.09, h).to_vec()),
+        // Blocks at (0, 0) and (0.01, 0.08), the tower at (-0.06, -0.06).
+        Task::Stacking2 => (
+            [cyl(0.0, 0.0, h), cyl(0.01, 0.08, h)].concat(),
+            cyl(-0.06, -0.06, TOWER_HEIGHT).to_vec(),
+        ),
+    };
+    TaskSpec {
+        initial_state: Some(initial),
+        goal: Some(goal),
+    }
+}
+
+/// A fresh task as CausalWorld's `sample_new_goal` (space_a) draws it, applied to the default
+/// start. Radii are uniform in `[0, 0.11]` except reaching's, uniform over the disc
+/// (`Stage.random_position`).
+pub fn draw_task(task: Task, rng: &mut impl Rng) -> TaskSpec {
+    use task::*;
+    let mut t = default_task(task);
+    let u = |rng: &mut dyn RngCore, a: f32, b: f32| a + (b - a) * rng.random::<f32>();
+    match task {
+        Task::Reaching => {
+            let mut g = Vec::with_capacity(9);
+            for _ in 0..3 {
+                let theta = u(rng, -PI, PI);
+                let r = u(rng, 0.0, SPACE_A_RADIUS * SPACE_A_RADIUS).sqrt();
+                let z = u(rng, GOAL_SPHERE_RADIUS, SPACE_A_HEIGHT);
+                g.extend_from_slice(&[r, theta, z]);
+            }
+            t.goal = Some(g);
+        }
+        Task::Pushing => {
+            let g = vec![
+                u(rng, 0.0, SPACE_A_RADIUS),
+                u(rng, -PI, PI),
+                BLOCK_HALF,
+                u(rng, -PI, PI),
+            ];
+            t.goal = Some(g);
+        }
+        // Only the height is drawn; the goal keeps the default orientation.
+        Task::Picking => {
+            t.goal = Some(vec![
+                0.0,
+                0.0,
+                u(rng, PICKING_GOAL_HEIGHT[0], PICKING_GOAL_HEIGHT[1]),
+                0.0,
+            ]);
+        }
+        // The block goes to a random side, the goal anywhere in the other side's sector.
+        Task::PickAndPlace => {
+            let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            t.initial_state = Some(pick_and_place_start(side).to_vec());
+            t.goal = Some(vec![
+                u(rng, PICK_AND_PLACE_RADIUS[0], PICK_AND_PLACE_RADIUS[1]),
+                -side * u(rng, PICK_AND_PLACE_SECTOR[0], PICK_AND_PLACE_SECTOR[1]),
+                BLOCK_HALF,
+                u(rng, -PI, PI),
+            ]);
+        }
+        // `apply_task_generator_interventions` applies the tower's position and drops its
+        // sampled orientation (`elif`), so the tower stays unrotated.
+        Task::Stacking2 => {
+            t.goal = Some(vec![
+                u(rng, 0.0, SPACE_A_RADIUS),
+                u(rng, -PI, PI),
+                TOWER_HEIGHT,
+                0.0,
+            ]);
+        }
+    }
+    t
+}
+
+/// Episodes counted by `sample_task` and the task it holds between resamples.
+#[derive(Debug, Default)]
+struct Schedule {
+    episodes: u64,
+    held: Option<TaskSpec>,
+}
 
 /// A TriFinger environment.
 pub struct TriFinger {
     task: Task,
+    settings: Settings,
     spec: EnvSpec,
-    solver_iterations: usize,
     sim: Sim,
     t: usize,
-    goal: Vec<f32>,
-    /// Reaching: fingertip goals; block tasks: goal block centres.
-    goal_points: Vec<Vector>,
-    goal_rot: Vec<Rotation>,
-    prev: [f32; 3],
-    joint_low: [f32; 9],
-    joint_high: [f32; 9],
+    current: TaskSpec,
+    goals: Vec<GoalShape>,
+    memory: task::Memory,
+    last_terms: Vec<f32>,
+    schedule: Mutex<Schedule>,
 }
 
 impl TriFinger {
-    /// A TriFinger env for `task`.
-    pub fn new(task: Task, config: TriFingerConfig) -> Result<Self> {
-        let episode_length = if config.episode_length == 0 {
-            task.default_episode_length()
-        } else {
-            config.episode_length
+    /// A TriFinger env for `task`, reset to the default task.
+    pub fn new(task: Task, config: &TriFingerConfig) -> Result<Self> {
+        let settings = config.resolve(task)?;
+        let (goal, initial_state) = task_spaces(task);
+        let params = SimParams {
+            solver_iterations: settings.solver_iterations,
         };
-        let joint_low: [f32; 9] = std::array::from_fn(|k| sim::JOINT_LOW[k % 3]);
-        let joint_high: [f32; 9] = std::array::from_fn(|k| sim::JOINT_HIGH[k % 3]);
-        let h = BLOCK_HALF;
-        let floor_pose = space(&[0.0, -PI, h, -PI], &[MAX_BLOCK_RADIUS, PI, h, PI], 1);
-        let (goal, initial_state) = match task {
-            Task::Reaching => (
-                space(&[0.0, -PI, 0.01], &[MAX_TIP_RADIUS, PI, 0.25], 3),
-                BoxSpace::new(joint_low.to_vec(), joint_high.to_vec())?,
-            ),
-            Task::Pushing => (floor_pose.clone(), floor_pose),
-            Task::Picking => (
-                space(&[0.0, -PI, h, -PI], &[MAX_BLOCK_RADIUS, PI, 0.2, PI], 1),
-                floor_pose,
-            ),
-            Task::PickAndPlace => (
-                space(&[0.09, 0.64, h, -PI], &[0.13, 2.5, h, PI], 1),
-                space(&[0.09, -2.5, h, -PI], &[0.13, -0.64, h, PI], 1),
-            ),
-            Task::Stacking2 => (
-                space(&[0.0, -PI, -PI], &[MAX_BLOCK_RADIUS, PI, PI], 1),
-                space(&[0.0, -PI, h, -PI], &[MAX_BLOCK_RADIUS, PI, h, PI], 2),
-            ),
-        };
-        let n = task.obs_dim();
-        let mut low = vec![-10.0f32; n];
-        let mut high = vec![10.0f32; n];
-        low[0] = 0.0;
-        high[0] = 1.0;
-        low[1..10].copy_from_slice(&joint_low);
-        high[1..10].copy_from_slice(&joint_high);
-        for k in 10..19 {
-            (low[k], high[k]) = (-100.0, 100.0);
-        }
-        for k in 28..n {
-            (low[k], high[k]) = (-100.0, 100.0);
-        }
-        let spec = EnvSpec {
-            name: task.name().into(),
-            observation: BoxSpace::new(low, high)?,
-            action: BoxSpace::uniform(9, -1.0, 1.0),
-            goal: Some(goal),
-            initial_state: Some(initial_state),
-            episode_length,
-            layout: Some(Layout {
-                x_range: [-0.2, 0.2],
-                y_range: [-0.2, 0.2],
-                walls: if task == Task::PickAndPlace {
-                    vec![[-DIVIDER_HALF[0], 0.0, DIVIDER_HALF[0], 0.0]]
-                } else {
-                    vec![]
-                },
-                arena_radius: Some(sim::ARENA_RADIUS),
-            }),
-        };
-        let rest: [f32; 9] = std::array::from_fn(|k| sim::REST_POSE[k % 3]);
-        let solver_iterations = config.solver_iterations.max(1);
+        let rest: [f32; 9] = std::array::from_fn(|k| robot::REST_POSE[k % 3]);
         let mut env = Self {
             task,
-            spec,
-            solver_iterations,
-            sim: Sim::new(&rest, &[], solver_iterations),
+            spec: EnvSpec {
+                name: task.name().into(),
+                observation: BoxSpace::unbounded(0),
+                action: BoxSpace::uniform(9, -1.0, 1.0),
+                goal: Some(goal),
+                initial_state: Some(initial_state),
+                episode_length: settings.episode_length,
+                layout: Some(Layout {
+                    x_range: [-0.25, 0.25],
+                    y_range: [-0.25, 0.25],
+                    walls: if task == Task::PickAndPlace {
+                        vec![[-task::OBSTACLE_HALF[0], 0.0, task::OBSTACLE_HALF[0], 0.0]]
+                    } else {
+                        vec![]
+                    },
+                    arena_radius: Some(hulls::WALL_INNER_RADIUS),
+                }),
+            },
+            settings,
+            sim: Sim::new(&rest, &[0.0; 9], &[], params),
             t: 0,
-            goal: vec![],
-            goal_points: vec![],
-            goal_rot: vec![],
-            prev: [0.0; 3],
-            joint_low,
-            joint_high,
+            current: TaskSpec::default(),
+            goals: vec![],
+            memory: task::Memory::default(),
+            last_terms: vec![],
+            schedule: Mutex::new(Schedule::default()),
         };
-        let task_spec = env.sample_task(&mut ChaCha8Rng::seed_from_u64(0));
-        env.reset(0, &task_spec)?;
+        env.reset(0, &default_task(task))?;
+        let w = env.observe();
+        env.spec.observation = BoxSpace::new(w.low, w.high)?;
         Ok(env)
     }
 
@@ -297,7 +457,17 @@ impl TriFinger {
         self.task
     }
 
-    /// Fingertip centres.
+    /// The resolved config.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    /// Seconds per env step (`CausalWorld.dt`), the factor every reward is scaled by.
+    pub fn dt(&self) -> f32 {
+        step_seconds(self.settings.skip_frame) as f32
+    }
+
+    /// Fingertips.
     pub fn fingertips(&self) -> [Vector; 3] {
         self.sim.fingertips()
     }
@@ -313,133 +483,97 @@ impl TriFinger {
         (p, r)
     }
 
-    /// Goal points: fingertip goals (reaching) or goal block centres.
-    pub fn goal_points(&self) -> &[Vector] {
-        &self.goal_points
+    /// Full state of movable block `k`: pose, linear and angular velocity.
+    pub fn block_state(&self, k: usize) -> (Vector, Rotation, Vector, Vector) {
+        self.sim.block_state(k)
+    }
+
+    /// The goal shapes: reaching's three points, the goal blocks.
+    pub fn goal_shapes(&self) -> &[GoalShape] {
+        &self.goals
+    }
+
+    /// Goal positions (the goal shapes' centres).
+    pub fn goal_points(&self) -> Vec<Vector> {
+        self.goals.iter().map(|g| g.position).collect()
+    }
+
+    /// The (complete) task of the current episode.
+    pub fn current_task(&self) -> &TaskSpec {
+        &self.current
+    }
+
+    /// The dense reward terms of the last step, before weighting and `dt`.
+    pub fn last_terms(&self) -> &[f32] {
+        &self.last_terms
     }
 
     /// The action in `[-1, 1]^9` that targets joint positions `q`.
     pub fn action_for(&self, q: &[f32; 9]) -> [f32; 9] {
-        std::array::from_fn(|k| {
-            let (l, h) = (self.joint_low[k], self.joint_high[k]);
-            (2.0 * (q[k] - l) / (h - l) - 1.0).clamp(-1.0, 1.0)
-        })
+        robot::normalize_action(q)
     }
 
-    fn sample_goal_tips(&self, rng: &mut ChaCha8Rng) -> Vec<f32> {
-        let mut out = Vec::with_capacity(9);
-        for i in 0..3 {
-            loop {
-                let q = [
-                    rng.random_range(-0.6..0.6),
-                    rng.random_range(0.3..1.4),
-                    rng.random_range(-2.4..-0.4),
-                ];
-                let p = sim::fingertip(i, q);
-                let c = cylindrical(p);
-                if c[0] <= MAX_TIP_RADIUS && (0.03..=0.25).contains(&c[2]) {
-                    out.extend_from_slice(&c);
-                    break;
-                }
-            }
-        }
-        out
-    }
-
-    fn sample_block_poses(&self, rng: &mut ChaCha8Rng, space: &BoxSpace, n: usize) -> Vec<f32> {
-        loop {
-            let v = space.sample(rng);
-            if n < 2 || blocks_apart(&v).is_ok() {
-                return v;
-            }
+    fn state(&self) -> task::State {
+        let (_, v) = self.sim.joint_state();
+        task::State {
+            tips: self.sim.fingertips(),
+            joint_velocities: v,
+            torques: self.sim.torques(),
+            blocks: (0..self.task.n_blocks())
+                .map(|k| self.block_pose(k))
+                .collect(),
         }
     }
 
-    fn mean_tip_distance(&self, tips: &[Vector; 3], to: &[Vector]) -> f32 {
-        match to.len() {
-            0 => 0.0,
-            3 if self.task == Task::Reaching => {
-                tips.iter()
-                    .zip(to)
-                    .map(|(a, b)| a.distance(*b))
-                    .sum::<f32>()
-                    / 3.0
-            }
-            _ => tips.iter().map(|a| a.distance(to[0])).sum::<f32>() / 3.0,
-        }
-    }
-
-    /// `(block-goal distance, tips-to-target distance, fractional success)`.
-    fn progress(&self, tips: &[Vector; 3]) -> [f32; 3] {
-        if self.task == Task::Reaching {
-            let d = self.mean_tip_distance(tips, &self.goal_points);
-            return [0.0, d, ((0.03 - d) / 0.02).clamp(0.0, 1.0)];
-        }
-        let nb = self.task.n_blocks();
-        let mut dist = 0.0;
-        let mut inter = 0.0;
-        let mut vol = 0.0;
-        let mut unplaced = None;
-        for g in 0..self.goal_points.len() {
-            let gb = aabb(self.goal_points[g], self.goal_rot[g], [BLOCK_HALF; 3]);
-            vol += overlap(gb, gb);
-            for b in 0..nb {
-                let (p, r) = self.block_pose(b);
-                inter += overlap(aabb(p, r, [BLOCK_HALF; 3]), gb);
-            }
-            let (p, _) = self.block_pose(g.min(nb - 1));
-            let d = p.distance(self.goal_points[g]);
-            dist += d;
-            if unplaced.is_none() && d > 0.02 {
-                unplaced = Some(p);
-            }
-        }
-        let target = unplaced.unwrap_or_else(|| self.block_pose(nb - 1).0);
-        let reach = self.mean_tip_distance(tips, &[target]);
-        [dist, reach, (inter / vol).clamp(0.0, 1.0)]
-    }
-
-    fn obs(&self) -> Vec<f32> {
-        let mut o = Vec::with_capacity(self.task.obs_dim());
-        let len = self.spec.episode_length as f32;
-        o.push((len - self.t as f32).max(0.0) / len);
+    fn observe(&self) -> ObsWriter {
+        let mut w = ObsWriter::new(self.settings.normalize_observations, 84);
+        let seconds = self.settings.episode_seconds as f32;
+        // `_calculate_time_left`: max length (s) minus (control_index + 1) * dt.
+        let left = (self.settings.episode_seconds
+            - self.t as f64 * step_seconds(self.settings.skip_frame)) as f32;
+        w.field(&[left], &[obs::TIME_LOW], &[seconds]);
         let (q, v) = self.sim.joint_state();
-        o.extend_from_slice(&q);
-        o.extend_from_slice(&v);
-        for p in self.sim.fingertips() {
-            o.extend_from_slice(&p.to_array());
-        }
-        let size = 2.0 * BLOCK_HALF;
-        for b in 0..self.task.n_blocks() {
-            let (p, r, lv, av) = self.sim.block_state(b);
-            o.extend_from_slice(&[1.0, size, size, size]);
-            o.extend_from_slice(&p.to_array());
-            o.extend_from_slice(&r.to_array());
-            o.extend_from_slice(&lv.to_array());
-            o.extend_from_slice(&av.to_array());
-        }
+        w.field(
+            &q,
+            &robot::JOINT_LOW.repeat(3),
+            &robot::JOINT_HIGH.repeat(3),
+        );
+        w.uniform(&v, -obs::JOINT_VELOCITY, obs::JOINT_VELOCITY);
+        let tips: Vec<f32> = self.sim.fingertips().iter().flat_map(|p| p.to_array()).collect();
+        w.field(
+            &tips,
+            &obs::POSITION_LOW.repeat(3),
+            &obs::POSITION_HIGH.repeat(3),
+        );
         if self.task == Task::Reaching {
-            for p in &self.goal_points {
-                o.extend_from_slice(&p.to_array());
+            for g in &self.goals {
+                w.position(g.position.to_array());
             }
-        } else {
-            for (p, r) in self.goal_points.iter().zip(&self.goal_rot) {
-                o.extend_from_slice(&[3.0, size, size, size]);
-                o.extend_from_slice(&p.to_array());
-                o.extend_from_slice(&r.to_array());
-            }
+            return w;
+        }
+        let size = [task::BLOCK_SIZE; 3];
+        for k in 0..self.task.n_blocks() {
+            let (p, r, lv, av) = self.sim.block_state(k);
+            w.type_id(obs::TYPE_BLOCK);
+            w.size(size);
+            w.position(p.to_array());
+            w.orientation(r.to_array());
+            w.uniform(&lv.to_array(), -obs::LINEAR_VELOCITY, obs::LINEAR_VELOCITY);
+            w.uniform(&av.to_array(), -obs::ANGULAR_VELOCITY, obs::ANGULAR_VELOCITY);
+        }
+        for g in &self.goals {
+            w.type_id(obs::TYPE_GOAL);
+            w.size(size);
+            w.position(g.position.to_array());
+            w.orientation(g.rotation.to_array());
         }
         if self.task == Task::PickAndPlace {
-            o.extend_from_slice(&[
-                2.0,
-                2.0 * DIVIDER_HALF[0],
-                2.0 * DIVIDER_HALF[1],
-                2.0 * DIVIDER_HALF[2],
-            ]);
-            o.extend_from_slice(&[0.0, 0.0, DIVIDER_HALF[2], 0.0, 0.0, 0.0, 1.0]);
+            w.type_id(obs::TYPE_OBSTACLE);
+            w.size(task::OBSTACLE_HALF.map(|x| 2.0 * x));
+            w.position([0.0, 0.0, task::OBSTACLE_HALF[2]]);
+            w.orientation([0.0, 0.0, 0.0, 1.0]);
         }
-        debug_assert_eq!(o.len(), self.task.obs_dim());
-        o
+        w
     }
 
     fn achieved_goal(&self) -> Vec<f32> {
@@ -448,35 +582,219 @@ impl TriFinger {
                 .sim
                 .fingertips()
                 .iter()
-                .flat_map(|p| cylindrical(*p))
+                .flat_map(|p| task::cylindrical(*p))
                 .collect(),
             Task::Stacking2 => {
                 let (a, r) = self.block_pose(0);
                 let (b, _) = self.block_pose(1);
-                let c = cylindrical((a + b) * 0.5);
-                vec![c[0], c[1], yaw_of(r)]
+                task::pose_vector((a + b) * 0.5, r).to_vec()
             }
             _ => {
                 let (p, r) = self.block_pose(0);
-                let c = cylindrical(p);
-                vec![c[0], c[1], c[2], yaw_of(r)]
+                task::pose_vector(p, r).to_vec()
             }
         }
     }
-}
 
-/// Checks that two floor blocks `[r, theta, z, yaw] x 2` do not overlap.
-fn blocks_apart(v: &[f32]) -> Result<()> {
-    let a = from_cylindrical(v[0], v[1], v[2]);
-    let b = from_cylindrical(v[4], v[5], v[6]);
-    let need = 2.0 * BLOCK_HALF * std::f32::consts::SQRT_2;
-    let d = (a - b).length();
-    if d < need {
-        return Err(MocError::invalid(format!(
-            "task.initial_state: blocks 0 and 1 overlap (centres {d:.4} m apart, need >= {need:.4} m)"
-        )));
+    /// Fills the parts of `task` left out, from the default distribution drawn with `seed`;
+    /// pick_and_place keeps block and goal on opposite sides of the wall.
+    fn complete(&self, seed: u64, task: &TaskSpec) -> (Vec<f32>, Vec<f32>) {
+        let fresh = if self.settings.goal_resample_every == 0 {
+            default_task(self.task)
+        } else {
+            draw_task(self.task, &mut ChaCha8Rng::seed_from_u64(seed))
+        };
+        let (fi, fg) = (fresh.initial_state.expect("set"), fresh.goal.expect("set"));
+        match (&task.initial_state, &task.goal) {
+            (Some(i), Some(g)) => (i.clone(), g.clone()),
+            (None, None) => (fi, fg),
+            (Some(i), None) => {
+                let mut g = fg;
+                if self.task == Task::PickAndPlace
+                    && let (Some(si), Some(sg)) =
+                        (task::pick_and_place_side(i[1]), task::pick_and_place_side(g[1]))
+                    && si == sg
+                {
+                    g[1] = -g[1];
+                }
+                (i.clone(), g)
+            }
+            (None, Some(g)) => {
+                let i = match task::pick_and_place_side(g[1]) {
+                    Some(side) if self.task == Task::PickAndPlace => {
+                        task::pick_and_place_start(-side).to_vec()
+                    }
+                    _ => fi,
+                };
+                (i, g.clone())
+            }
+        }
     }
-    Ok(())
+
+    /// Checks beyond the box bounds: pick_and_place's sectors and sides.
+    fn check_task(&self, initial: &[f32], goal: &[f32]) -> Result<()> {
+        if self.task != Task::PickAndPlace {
+            return Ok(());
+        }
+        let sector = "|theta| in [pi/6, 5 pi/6], either side of the wall (space_a)";
+        let Some(si) = task::pick_and_place_side(initial[1]) else {
+            return Err(MocError::invalid(format!(
+                "task.initial_state[1] = {}: pick_and_place's block must start with {sector}",
+                initial[1]
+            )));
+        };
+        let Some(sg) = task::pick_and_place_side(goal[1]) else {
+            return Err(MocError::invalid(format!(
+                "task.goal[1] = {}: pick_and_place's goal must lie with {sector}",
+                goal[1]
+            )));
+        };
+        if si == sg {
+            return Err(MocError::invalid(format!(
+                "task.goal[1] = {}: pick_and_place's goal must be on the other side of the wall from the block (task.initial_state[1] = {})",
+                goal[1], initial[1]
+            )));
+        }
+        Ok(())
+    }
+
+    fn blocks_of(&self, initial: &[f32]) -> Vec<BlockInit> {
+        let mut blocks: Vec<BlockInit> = if self.task == Task::Reaching {
+            vec![]
+        } else {
+            initial
+                .chunks_exact(4)
+                .map(|b| {
+                    let (p, r) = task::pose_of(b);
+                    BlockInit::at_rest(p, r, [BLOCK_HALF; 3], task::BLOCK_MASS)
+                })
+                .collect()
+        };
+        if self.task == Task::PickAndPlace {
+            let mut wall = BlockInit::at_rest(
+                Vector::new(0.0, 0.0, task::OBSTACLE_HALF[2]),
+                Rotation::IDENTITY,
+                task::OBSTACLE_HALF,
+                0.0,
+            );
+            wall.fixed = true;
+            blocks.push(wall);
+        }
+        blocks
+    }
+
+    fn goals_of(&self, goal: &[f32]) -> Vec<GoalShape> {
+        match self.task {
+            Task::Reaching => goal
+                .chunks_exact(3)
+                .map(|g| GoalShape {
+                    position: from_cylindrical(g[0], g[1], g[2]),
+                    rotation: Rotation::IDENTITY,
+                })
+                .collect(),
+            // `goal_block_1` at half the tower height, `goal_block_2` at 3/2 of it.
+            Task::Stacking2 => (0..2)
+                .map(|k| GoalShape {
+                    position: from_cylindrical(goal[0], goal[1], goal[2] * (0.5 + k as f32)),
+                    rotation: Rotation::from_rotation_z(goal[3]),
+                })
+                .collect(),
+            _ => {
+                let (position, rotation) = task::pose_of(goal);
+                vec![GoalShape { position, rotation }]
+            }
+        }
+    }
+
+    /// Replaces the simulation after checking CausalWorld's feasibility rules.
+    fn install(&mut self, sim: Sim, field: &str) -> Result<()> {
+        let ((robot_depth, robot_pair), (stage_depth, stage_pair)) = sim.penetrations();
+        if robot_depth > sim::ROBOT_PENETRATION_LIMIT {
+            return Err(MocError::invalid(format!(
+                "{field}: {robot_pair} would interpenetrate by {robot_depth:.4} m (CausalWorld rejects robot states deeper than {} m)",
+                sim::ROBOT_PENETRATION_LIMIT
+            )));
+        }
+        if stage_depth > sim::STAGE_PENETRATION_LIMIT {
+            return Err(MocError::invalid(format!(
+                "{field}: {stage_pair} would interpenetrate by {stage_depth:.4} m (CausalWorld rejects stage states deeper than {} m)",
+                sim::STAGE_PENETRATION_LIMIT
+            )));
+        }
+        self.sim = sim;
+        Ok(())
+    }
+
+    fn params(&self) -> SimParams {
+        SimParams {
+            solver_iterations: self.settings.solver_iterations,
+        }
+    }
+
+    /// Sets the robot and block state without stepping (PyBullet's `resetJointState` and
+    /// `resetBasePositionAndOrientation`) and scores the change as a step would: reward,
+    /// terms and info from the remembered previous state to this one. The step counter does
+    /// not advance. For the peer comparison (benches/peers) and tests.
+    pub fn teleport(
+        &mut self,
+        q: &[f32; 9],
+        v: &[f32; 9],
+        blocks: &[(Vector, Rotation, Vector, Vector)],
+    ) -> Result<Step> {
+        if blocks.len() != self.task.n_blocks() {
+            return Err(MocError::invalid(format!(
+                "env `{}`: teleport needs {} blocks, got {}",
+                self.spec.name,
+                self.task.n_blocks(),
+                blocks.len()
+            )));
+        }
+        let mut init = self.blocks_of(self.current.initial_state.as_deref().unwrap_or(&[]));
+        for (b, (p, r, lv, av)) in init.iter_mut().zip(blocks) {
+            *b = BlockInit {
+                position: *p,
+                rotation: *r,
+                linvel: *lv,
+                angvel: *av,
+                ..*b
+            };
+        }
+        let sim = Sim::new(q, v, &init, self.params());
+        self.install(sim, "teleport")?;
+        Ok(self.score())
+    }
+
+    /// Reward, info and observation of the transition from the memory to the current state.
+    fn score(&mut self) -> Step {
+        let state = self.state();
+        let terms = task::dense_terms(self.task, &self.memory, &state, &self.goals);
+        let goal_reward = task::goal_reward(self.task, &state, &self.goals);
+        let solved = task::success(self.task, goal_reward);
+        let reward = if self.settings.sparse_reward {
+            solved as u8 as f32
+        } else {
+            terms
+                .iter()
+                .zip(&self.settings.dense_reward_weights)
+                .map(|(r, w)| r * w)
+                .sum::<f32>()
+                + self.settings.fractional_reward_weight * goal_reward
+        };
+        self.memory.update(self.task, &state);
+        self.last_terms = terms;
+        Step {
+            obs: self.observe().values,
+            reward: reward * self.dt(),
+            terminated: false,
+            truncated: self.t >= self.settings.episode_length,
+            info: Info {
+                fractional_success: task::fractional_success(self.task, goal_reward),
+                success: solved,
+                achieved_goal: self.achieved_goal(),
+                desired_goal: self.current.goal.clone().unwrap_or_default(),
+            },
+        }
+    }
 }
 
 impl Environment for TriFinger {
@@ -486,141 +804,49 @@ impl Environment for TriFinger {
 
     fn reset(&mut self, seed: u64, task: &TaskSpec) -> Result<Vec<f32>> {
         task.validate(&self.spec)?;
-        let sampled = if task.goal.is_none() || task.initial_state.is_none() {
-            self.sample_task(&mut ChaCha8Rng::seed_from_u64(seed))
+        let (initial, goal) = self.complete(seed, task);
+        self.check_task(&initial, &goal)?;
+        let q: [f32; 9] = if self.task == Task::Reaching {
+            std::array::from_fn(|k| initial[k])
         } else {
-            TaskSpec::default()
+            std::array::from_fn(|k| robot::REST_POSE[k % 3])
         };
-        let init = task
-            .initial_state
-            .clone()
-            .or(sampled.initial_state)
-            .expect("initial state");
-        let goal = task.goal.clone().or(sampled.goal).expect("goal");
-        let h = BLOCK_HALF;
-        let mut q: [f32; 9] = std::array::from_fn(|k| sim::REST_POSE[k % 3]);
-        let mut blocks = Vec::with_capacity(3);
-        self.goal_points.clear();
-        self.goal_rot.clear();
-        match self.task {
-            Task::Reaching => {
-                q.copy_from_slice(&init);
-                for i in 0..3 {
-                    let tip = sim::fingertip(i, [q[3 * i], q[3 * i + 1], q[3 * i + 2]]);
-                    if tip.z < sim::TIP_RADIUS {
-                        return Err(MocError::invalid(format!(
-                            "task.initial_state: finger {i}'s tip would be {:.4} m below the floor",
-                            sim::TIP_RADIUS - tip.z
-                        )));
-                    }
-                }
-                for g in goal.chunks_exact(3) {
-                    self.goal_points.push(from_cylindrical(g[0], g[1], g[2]));
-                }
-            }
-            _ => {
-                if self.task == Task::Stacking2 {
-                    blocks_apart(&init)?;
-                }
-                for b in init.chunks_exact(4) {
-                    blocks.push(BlockInit {
-                        position: from_cylindrical(b[0], b[1], b[2]),
-                        rotation: Rotation::from_rotation_z(b[3]),
-                        half: [h; 3],
-                        fixed: false,
-                    });
-                }
-                if self.task == Task::Stacking2 {
-                    for k in 0..2 {
-                        self.goal_points.push(from_cylindrical(
-                            goal[0],
-                            goal[1],
-                            h * (1.0 + 2.0 * k as f32),
-                        ));
-                        self.goal_rot.push(Rotation::from_rotation_z(goal[2]));
-                    }
-                } else {
-                    self.goal_points
-                        .push(from_cylindrical(goal[0], goal[1], goal[2]));
-                    self.goal_rot.push(Rotation::from_rotation_z(goal[3]));
-                }
-                if self.task == Task::PickAndPlace {
-                    blocks.push(BlockInit {
-                        position: Vector::new(0.0, 0.0, DIVIDER_HALF[2]),
-                        rotation: Rotation::IDENTITY,
-                        half: DIVIDER_HALF,
-                        fixed: true,
-                    });
-                }
-            }
-        }
-        self.sim = Sim::new(&q, &blocks, self.solver_iterations);
-        self.goal = goal;
+        let sim = Sim::new(&q, &[0.0; 9], &self.blocks_of(&initial), self.params());
+        self.install(sim, "task.initial_state")?;
+        self.goals = self.goals_of(&goal);
+        self.current = TaskSpec {
+            initial_state: Some(initial),
+            goal: Some(goal),
+        };
         self.t = 0;
-        self.prev = self.progress(&self.sim.fingertips());
-        Ok(self.obs())
+        self.memory = task::Memory::at_reset(&self.state());
+        self.last_terms.clear();
+        Ok(self.observe().values)
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step> {
         self.spec.check_action(action)?;
-        let q: [f32; 9] = std::array::from_fn(|k| {
-            let a = action[k].clamp(-1.0, 1.0);
-            let (l, h) = (self.joint_low[k], self.joint_high[k]);
-            l + (a + 1.0) * 0.5 * (h - l)
-        });
-        self.sim.set_targets(&q);
-        self.sim.step(sim::SKIP_FRAME);
+        self.sim.set_targets(&robot::denormalize_action(action));
+        self.sim.step(self.settings.skip_frame);
         self.t += 1;
-        let tips = self.sim.fingertips();
-        let now = self.progress(&tips);
-        let (d_goal, d_reach) = (self.prev[0] - now[0], self.prev[1] - now[1]);
-        let reward = match self.task {
-            Task::Reaching => 100.0 * d_reach,
-            Task::Pushing | Task::PickAndPlace | Task::Stacking2 => {
-                750.0 * d_goal + 250.0 * d_reach
-            }
-            Task::Picking => 750.0 * d_goal + 125.0 * d_reach,
-        };
-        self.prev = now;
-        Ok(Step {
-            obs: self.obs(),
-            reward,
-            terminated: false,
-            truncated: self.t >= self.spec.episode_length,
-            info: Info {
-                fractional_success: now[2],
-                success: now[2] > 0.9,
-                achieved_goal: self.achieved_goal(),
-                desired_goal: self.goal.clone(),
-            },
-        })
+        Ok(self.score())
     }
 
+    /// CausalWorld's goal actor on the configured schedule: a fresh `space_a` task every
+    /// `goal_resample_every` calls (the first call included), the held task in between; with
+    /// 0, the task generator's default task. One draw is taken from `rng` per call.
     fn sample_task(&self, rng: &mut dyn RngCore) -> TaskSpec {
-        let mut rng = ChaCha8Rng::seed_from_u64(rng.next_u64());
-        let init_space = self.spec.initial_state.as_ref().expect("settable start");
-        let goal_space = self.spec.goal.as_ref().expect("settable goal");
-        match self.task {
-            Task::Reaching => TaskSpec {
-                initial_state: Some((0..9).map(|k| sim::REST_POSE[k % 3]).collect()),
-                goal: Some(self.sample_goal_tips(&mut rng)),
-            },
-            Task::Picking => {
-                let init = init_space.sample(&mut rng);
-                let z = rng.random_range(0.08..=0.2);
-                TaskSpec {
-                    goal: Some(vec![init[0], init[1], z, init[3]]),
-                    initial_state: Some(init),
-                }
-            }
-            _ => {
-                let init = self.sample_block_poses(&mut rng, init_space, self.task.n_blocks());
-                TaskSpec {
-                    initial_state: Some(init),
-                    goal: Some(goal_space.sample(&mut rng)),
-                }
-            }
+        let seed = rng.next_u64();
+        let every = self.settings.goal_resample_every as u64;
+        if every == 0 {
+            return default_task(self.task);
         }
+        let mut s = self.schedule.lock().unwrap_or_else(|e| e.into_inner());
+        if s.held.is_none() || s.episodes % every == 0 {
+            s.held = Some(draw_task(self.task, &mut ChaCha8Rng::seed_from_u64(seed)));
+        }
+        s.episodes += 1;
+        s.held.clone().expect("held task")
     }
 
     fn snapshot(&self) -> StateSnapshot {
@@ -633,11 +859,11 @@ impl Environment for TriFinger {
         for b in 0..self.task.n_blocks() {
             points.push((SnapshotRole::Block, self.block_pose(b).0.to_array()));
         }
-        for g in &self.goal_points {
-            points.push((SnapshotRole::Goal, g.to_array()));
+        for g in &self.goals {
+            points.push((SnapshotRole::Goal, g.position.to_array()));
         }
         if self.task == Task::PickAndPlace {
-            points.push((SnapshotRole::Obstacle, [0.0, 0.0, DIVIDER_HALF[2]]));
+            points.push((SnapshotRole::Obstacle, [0.0, 0.0, task::OBSTACLE_HALF[2]]));
         }
         StateSnapshot { points }
     }
@@ -647,50 +873,12 @@ impl Environment for TriFinger {
 mod tests {
     use super::*;
 
-    #[test]
-    fn inverse_kinematics_inverts_forward() {
-        for i in 0..3 {
-            let q = [0.3, 0.8, -1.5];
-            let p = sim::fingertip(i, q);
-            let q2 = inverse_kinematics_check(i, p);
-            for k in 0..3 {
-                assert!((q[k] - q2[k]).abs() < 1e-4, "{q:?} vs {q2:?}");
-            }
-        }
-    }
-
-    fn inverse_kinematics_check(i: usize, p: Vector) -> [f32; 3] {
-        sim::inverse_kinematics(i, p).expect("reachable")
+    fn env(task: Task) -> TriFinger {
+        TriFinger::new(task, &TriFingerConfig::default()).unwrap()
     }
 
     #[test]
-    fn simulated_fingertips_match_forward_kinematics() {
-        let mut env = TriFinger::new(Task::Reaching, TriFingerConfig::default()).unwrap();
-        let q = [0.2, 0.7, -1.8, -0.3, 1.0, -1.8, 0.1, 0.6, -1.6];
-        env.reset(1, &TaskSpec::with_initial_state(q.to_vec()))
-            .unwrap();
-        let (q_sim, _) = env.joint_state();
-        for k in 0..9 {
-            assert!(
-                (q_sim[k] - q[k]).abs() < 1e-5,
-                "joint {k}: {} vs {}",
-                q_sim[k],
-                q[k]
-            );
-        }
-        let tips = env.fingertips();
-        for i in 0..3 {
-            let p = sim::fingertip(i, [q[3 * i], q[3 * i + 1], q[3 * i + 2]]);
-            assert!(
-                tips[i].distance(p) < 1e-4,
-                "finger {i}: {:?} vs {p:?}",
-                tips[i]
-            );
-        }
-    }
-
-    #[test]
-    fn observation_dims() {
+    fn observation_dims_and_causalworld_default_observation() {
         for (task, dim) in [
             (Task::Reaching, 37),
             (Task::Pushing, 56),
@@ -698,10 +886,107 @@ mod tests {
             (Task::PickAndPlace, 67),
             (Task::Stacking2, 84),
         ] {
-            let mut env = TriFinger::new(task, TriFingerConfig::default()).unwrap();
+            let mut env = env(task);
             assert_eq!(env.spec().observation.dim(), dim);
             assert_eq!(env.reset(0, &TaskSpec::default()).unwrap().len(), dim);
             assert_eq!(env.step(&[0.0; 9]).unwrap().obs.len(), dim);
         }
+        // CausalWorld 1.2's first pushing observation (benches/peers: `env.reset()`), to 1e-4.
+        let want = [
+            1.0, 0.22179, 0.4335, -0.2618, 0.22179, 0.4335, -0.2618, 0.22179, 0.4335, -0.2618,
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.1189, 0.31727, -0.77655, 0.33422,
+            -0.05567, -0.77655, -0.21532, -0.26161, -0.77655, 1.0, 0.0, 0.0, 0.0, 0.0, -0.16,
+            -0.87, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0,
+            0.16, -0.87, 0.0, 0.0, 0.0, 0.1,
+        ];
+        let obs = env(Task::Pushing).reset(0, &TaskSpec::default()).unwrap();
+        for (k, (a, b)) in obs.iter().zip(want).enumerate() {
+            assert!((a - b).abs() < 1e-4, "obs[{k}] = {a}, CausalWorld {b}");
+        }
+    }
+
+    #[test]
+    fn episode_lengths_follow_causalworld_rule() {
+        for (task, skip, len) in [
+            (Task::Reaching, 10, 125),
+            (Task::Reaching, 3, 416),
+            (Task::Pushing, 3, 833),
+            (Task::Pushing, 10, 250),
+            (Task::PickAndPlace, 3, 1666),
+            (Task::Stacking2, 1, 5000),
+        ] {
+            let config = TriFingerConfig {
+                skip_frame: Some(skip),
+                ..TriFingerConfig::default()
+            };
+            assert_eq!(config.resolve(task).unwrap().episode_length, len, "{task:?} {skip}");
+        }
+        let paper = TriFingerConfig {
+            setting: Setting::Paper,
+            ..TriFingerConfig::default()
+        };
+        let s = paper.resolve(Task::Pushing).unwrap();
+        assert_eq!((s.skip_frame, s.goal_resample_every), (3, 2));
+        assert_eq!(s.dense_reward_weights, vec![750.0, 250.0, 0.0]);
+        assert_eq!(paper.resolve(Task::Stacking2).unwrap().goal_resample_every, 1);
+        assert_eq!(paper.resolve(Task::PickAndPlace).unwrap().fractional_reward_weight, 1.0);
+        let cw = TriFingerConfig::default().resolve(Task::PickAndPlace).unwrap();
+        assert_eq!((cw.skip_frame, cw.goal_resample_every), (10, 0));
+        assert_eq!(cw.fractional_reward_weight, 0.0);
+    }
+
+    #[test]
+    fn bad_config_fields_are_named() {
+        let bad = TriFingerConfig {
+            dense_reward_weights: Some(vec![1.0, 2.0]),
+            ..TriFingerConfig::default()
+        };
+        let e = bad.resolve(Task::Pushing).unwrap_err().to_string();
+        assert!(e.contains("dense_reward_weights") && e.contains("3 finite"), "{e}");
+        let bad = TriFingerConfig {
+            skip_frame: Some(0),
+            ..TriFingerConfig::default()
+        };
+        assert!(bad.resolve(Task::Reaching).unwrap_err().to_string().contains("skip_frame"));
+    }
+
+    #[test]
+    fn time_left_runs_from_one_to_minus_one() {
+        let mut env = env(Task::Reaching);
+        let obs = env.reset(0, &TaskSpec::default()).unwrap();
+        assert_eq!(obs[0], 1.0);
+        let mut last = None;
+        for t in 1..=125 {
+            let s = env.step(&[0.0; 9]).unwrap();
+            assert_eq!(s.truncated, t == 125, "step {t}");
+            assert!(!s.terminated);
+            last = Some(s.obs[0]);
+        }
+        assert!((last.unwrap() + 1.0).abs() < 1e-5, "{last:?}");
+    }
+
+    #[test]
+    fn schedule_holds_the_task_between_resamples() {
+        let paper = TriFingerConfig {
+            setting: Setting::Paper,
+            ..TriFingerConfig::default()
+        };
+        let env = TriFinger::new(Task::Pushing, &paper).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let tasks: Vec<TaskSpec> = (0..6).map(|_| env.sample_task(&mut rng)).collect();
+        assert_eq!(tasks[0], tasks[1]);
+        assert_ne!(tasks[1], tasks[2]);
+        assert_eq!(tasks[2], tasks[3]);
+        assert_ne!(tasks[3], tasks[4]);
+        // The start stays CausalWorld's default; only the goal moves.
+        assert!(tasks.iter().all(|t| t.initial_state == default_task(Task::Pushing).initial_state));
+        let defaults = env_default_samples(Task::Pushing);
+        assert!(defaults.iter().all(|t| *t == default_task(Task::Pushing)));
+    }
+
+    fn env_default_samples(task: Task) -> Vec<TaskSpec> {
+        let env = env(task);
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        (0..3).map(|_| env.sample_task(&mut rng)).collect()
     }
 }

@@ -1,97 +1,39 @@
-//! The TriFinger scene on rapier3d: three 3-joint fingers driven by PD joint motors, a floor,
-//! a circular arena wall, blocks and an optional fixed block.
+//! The TriFinger scene on rapier3d, built as CausalWorld 1.2 builds it in PyBullet: three
+//! 3-joint fingers (multibodies with the URDF's frames, masses and limits, the convex hulls of
+//! the link meshes as colliders), the table, the stage wall, blocks and an optional fixed block.
+//!
+//! The fingers are torque-driven exactly as `TriFingerRobot.apply_action` drives them: at every
+//! 250 Hz physics step the PD torques are computed from the current joint state, clipped,
+//! damped, clipped again, and applied as joint torques (equal and opposite torques on the two
+//! links a joint connects), together with PyBullet's per-link velocity damping.
 
+use super::hulls;
+use super::robot::{self, LinkInertial};
+use rapier3d::parry::query;
 use rapier3d::prelude::*;
+use std::sync::OnceLock;
 
-/// Angles of the three finger bases around the arena (radians).
-pub const FINGER_ANGLES: [f32; 3] = [
-    std::f32::consts::FRAC_PI_2,
-    std::f32::consts::FRAC_PI_2 + 2.0 * std::f32::consts::FRAC_PI_3,
-    std::f32::consts::FRAC_PI_2 + 4.0 * std::f32::consts::FRAC_PI_3,
-];
-/// Radial distance of a finger's upper joint from the arena centre (m).
-pub const BASE_RADIUS: f32 = 0.10;
-/// Height of a finger's upper joint above the floor (m).
-pub const BASE_HEIGHT: f32 = 0.27;
-/// Upper link length, joint 1 to joint 2 (m).
-pub const L1: f32 = 0.16;
-/// Lower link length, joint 2 to the fingertip centre (m).
-pub const L2: f32 = 0.175;
-/// Fingertip (and lower-link capsule) radius (m).
-pub const TIP_RADIUS: f32 = 0.0095;
-/// Joint limits per finger joint (CausalWorld's TriFinger limits).
-pub const JOINT_LOW: [f32; 3] = [-1.57, 0.0, -2.7];
-/// Upper joint limits per finger joint.
-pub const JOINT_HIGH: [f32; 3] = [1.0, 1.57, 0.0];
-/// Joint positions of the rest pose: fingertips lifted above any block.
-pub const REST_POSE: [f32; 3] = [0.0, 0.9, -2.0];
-/// PD stiffness (N m / rad), CausalWorld's.
-pub const KP: f32 = 10.0;
-/// PD damping per finger joint (N m s / rad); CausalWorld's 0.001 on the last joint left it
-/// ringing at this link inertia, so that joint gets a little more.
-pub const KD: [f32; 3] = [0.1, 0.3, 0.01];
-/// Torque limit of each motor (N m), CausalWorld's.
-pub const MAX_TORQUE: f32 = 0.36;
-/// Half the side of a block (6.5 cm cubes).
-pub const BLOCK_HALF: f32 = 0.0325;
-/// Block mass (kg).
-pub const BLOCK_MASS: f32 = 0.08;
-/// Inner radius of the arena wall (m).
-pub const ARENA_RADIUS: f32 = 0.19;
-/// Physics step (250 Hz).
-pub const DT: f32 = 0.004;
-/// Physics steps per env step.
-pub const SKIP_FRAME: usize = 10;
-/// Half extents of pick_and_place's fixed dividing block, centred at the origin along x.
-pub const DIVIDER_HALF: [f32; 3] = [0.18, 0.0075, 0.0325];
+/// Physics step (`CausalWorld._simulation_time = 1 / 250`).
+pub const DT: f32 = 1.0 / 250.0;
+/// Gravity (`pybullet.setGravity(0, 0, -9.81)` in `_create_world`).
+pub const GRAVITY: f32 = -9.81;
+/// Lateral friction of the finger links: PyBullet's default 0.5. CausalWorld asks for 0.1 in
+/// `_create_world`, but that `changeDynamics` call also passes `maxJointVelocity`, which makes
+/// PyBullet 3.2 apply the link settings to the robot's base (probed with `getDynamicsInfo`:
+/// finger links report friction 0.5, restitution 0, no contact stiffness).
+pub const FINGER_FRICTION: f32 = 0.5;
+/// Lateral friction of the blocks (`Cuboid(lateral_friction=1)`, envs/scene/objects.py).
+pub const BLOCK_FRICTION: f32 = 1.0;
+/// Lateral friction of the table and the stage wall (PyBullet's default 0.5; probed).
+pub const STAGE_FRICTION: f32 = 0.5;
+/// Penetration beyond which CausalWorld calls a robot state infeasible
+/// (`check_feasibility_of_robot_state`: contact distance < -0.0095).
+pub const ROBOT_PENETRATION_LIMIT: f32 = 0.0095;
+/// Penetration beyond which CausalWorld calls a stage state infeasible
+/// (`Stage.check_feasiblity_of_stage`: contact distance < -0.03).
+pub const STAGE_PENETRATION_LIMIT: f32 = 0.03;
 
-const FLOOR: Group = Group::GROUP_1;
-const WALL: Group = Group::GROUP_2;
-const BLOCK: Group = Group::GROUP_3;
-const FINGER: Group = Group::GROUP_4;
-
-fn groups(member: Group, filter: Group) -> InteractionGroups {
-    InteractionGroups::new(member, filter, InteractionTestMode::And)
-}
-
-/// Unit radial and tangential directions of finger `i`.
-pub fn finger_frame(i: usize) -> (Vector, Vector) {
-    let (s, c) = FINGER_ANGLES[i].sin_cos();
-    (Vector::new(c, s, 0.0), Vector::new(-s, c, 0.0))
-}
-
-/// Position of finger `i`'s upper joint.
-pub fn finger_base(i: usize) -> Vector {
-    let (u, _) = finger_frame(i);
-    u * BASE_RADIUS + Vector::new(0.0, 0.0, BASE_HEIGHT)
-}
-
-/// Forward kinematics of finger `i`: fingertip centre for joint positions `q`.
-pub fn fingertip(i: usize, q: [f32; 3]) -> Vector {
-    let (u, t) = finger_frame(i);
-    let vu = -(L1 * q[1].sin() + L2 * (q[1] + q[2]).sin());
-    let vz = -(L1 * q[1].cos() + L2 * (q[1] + q[2]).cos());
-    finger_base(i) + u * vu + t * (-vz * q[0].sin()) + Vector::Z * (vz * q[0].cos())
-}
-
-/// Inverse kinematics of finger `i` (elbow-back branch); `None` if `p` is out of reach.
-pub fn inverse_kinematics(i: usize, p: Vector) -> Option<[f32; 3]> {
-    let (u, t) = finger_frame(i);
-    let a = p - finger_base(i);
-    let (au, at, az) = (a.dot(u), a.dot(t), a.z);
-    let rho = (at * at + az * az).sqrt();
-    let q0 = at.atan2(-az);
-    let (x, y) = (-au, rho);
-    let d = (x * x + y * y - L1 * L1 - L2 * L2) / (2.0 * L1 * L2);
-    if !(-1.0..=1.0).contains(&d) {
-        return None;
-    }
-    let q2 = -d.acos();
-    let q1 = x.atan2(y) - (L2 * q2.sin()).atan2(L1 + L2 * q2.cos());
-    Some([q0, q1, q2])
-}
-
-/// A block to place in the scene: centre, orientation, half extents, dynamic or fixed.
+/// A block to place in the scene.
 #[derive(Clone, Copy, Debug)]
 pub struct BlockInit {
     /// Centre.
@@ -100,8 +42,84 @@ pub struct BlockInit {
     pub rotation: Rotation,
     /// Half extents.
     pub half: [f32; 3],
-    /// Fixed (the dividing block) rather than dynamic.
+    /// Mass (kg); ignored for a fixed block.
+    pub mass: f32,
+    /// Linear velocity.
+    pub linvel: Vector,
+    /// Angular velocity.
+    pub angvel: Vector,
+    /// Fixed (pick_and_place's obstacle) rather than dynamic.
     pub fixed: bool,
+}
+
+impl BlockInit {
+    /// A block at rest.
+    pub fn at_rest(position: Vector, rotation: Rotation, half: [f32; 3], mass: f32) -> Self {
+        Self {
+            position,
+            rotation,
+            half,
+            mass,
+            linvel: Vector::ZERO,
+            angvel: Vector::ZERO,
+            fixed: false,
+        }
+    }
+}
+
+/// Solver settings of the scene.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SimParams {
+    /// Velocity solver iterations per physics step.
+    pub solver_iterations: usize,
+}
+
+/// What a collider belongs to, for the feasibility check.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Part {
+    Robot { finger: usize, link: usize },
+    Block(usize),
+    Stage,
+}
+
+/// Link hulls, built once per process.
+fn link_shapes() -> &'static [SharedShape; 3] {
+    static SHAPES: OnceLock<[SharedShape; 3]> = OnceLock::new();
+    SHAPES.get_or_init(|| {
+        let hull = |pts: &[[f32; 3]]| {
+            let pts: Vec<Vector> = pts.iter().map(|p| Vector::new(p[0], p[1], p[2])).collect();
+            SharedShape::convex_hull(&pts).expect("a finger link hull is a valid convex hull")
+        };
+        [
+            hull(&hulls::UPPER_LINK_HULL),
+            hull(&hulls::MIDDLE_LINK_HULL),
+            hull(&hulls::LOWER_LINK_HULL),
+        ]
+    })
+}
+
+fn mass_properties(l: &LinkInertial) -> MassProperties {
+    let [x, y, z, w] = l.frame;
+    MassProperties::with_principal_inertia_frame(
+        Vector::from(l.com),
+        l.mass,
+        Vector::from(l.inertia),
+        Rotation::from_xyzw(x, y, z, w).normalize(),
+    )
+}
+
+/// World inertia tensor of link data `l` attached to a body at `pose`.
+fn world_inertia(l: &LinkInertial, pose: &Pose) -> rapier3d::math::Matrix {
+    let [x, y, z, w] = l.frame;
+    let r = rapier3d::math::Matrix::from_quat(
+        pose.rotation * Rotation::from_xyzw(x, y, z, w).normalize(),
+    );
+    r * rapier3d::math::Matrix::from_diagonal(Vector::from(l.inertia)) * r.transpose()
+}
+
+/// Bullet's multibody damping force on a point mass `m` moving at `v`: `-m v (k + k|v|)`.
+fn drag(m: f32, v: Vector) -> Vector {
+    -m * v * (robot::LINK_DAMPING + robot::LINK_DAMPING * v.length())
 }
 
 /// The physics world of one TriFinger env.
@@ -117,154 +135,163 @@ pub struct Sim {
     multibody: MultibodyJointSet,
     soft: SoftBodySet,
     ccd: CCDSolver,
-    joints: [MultibodyJointHandle; 9],
-    lower_links: [RigidBodyHandle; 3],
+    /// `joints[finger][j]`: upper, middle, lower joint.
+    joints: [[MultibodyJointHandle; 3]; 3],
+    /// `links[finger][j]`: upper, middle, lower link bodies.
+    links: [[RigidBodyHandle; 3]; 3],
     /// Handles of the blocks, in `BlockInit` order.
-    pub blocks: Vec<RigidBodyHandle>,
+    blocks: Vec<RigidBodyHandle>,
+    parts: Vec<(ColliderHandle, Part)>,
+    targets: [f32; 9],
+    torques: [f32; 9],
 }
 
 impl Sim {
-    /// A scene with the fingers at joint positions `q` (holding them) and the given blocks.
-    pub fn new(q: &[f32; 9], blocks: &[BlockInit], solver_iterations: usize) -> Self {
+    /// A scene with the fingers at joint positions `q` and velocities `v`, PD targets `q`, and
+    /// the given blocks.
+    pub fn new(q: &[f32; 9], v: &[f32; 9], blocks: &[BlockInit], sim: SimParams) -> Self {
         let params = IntegrationParameters {
             dt: DT,
-            num_solver_iterations: solver_iterations.max(1),
+            num_solver_iterations: sim.solver_iterations.max(1),
+            // Contacts here move by millimetres: rapier's default 5 cm recycling distance would
+            // keep stale contact points while a fingertip slides along a block.
+            normalized_contact_recycle_distance: 1e-3,
             ..Default::default()
         };
         let mut bodies = RigidBodySet::new();
         let mut colliders = ColliderSet::new();
         let mut multibody = MultibodyJointSet::new();
+        let mut parts = Vec::new();
+        let multiply = CoefficientCombineRule::Multiply;
 
-        // Floor: collides with blocks and fingers.
-        let floor = bodies.insert(RigidBodyBuilder::fixed());
-        colliders.insert_with_parent(
-            ColliderBuilder::cuboid(0.3, 0.3, 0.01)
-                .translation(Vector::new(0.0, 0.0, -0.01))
-                .friction(0.3)
-                .collision_groups(groups(FLOOR, BLOCK | FINGER)),
-            floor,
+        // The table (`trifinger_table_without_border.stl`, a 1 cm slab): its top is the task
+        // frame's z = 0.
+        let stage = bodies.insert(RigidBodyBuilder::fixed());
+        let table = colliders.insert_with_parent(
+            ColliderBuilder::cuboid(0.355, 0.38, 0.005)
+                .translation(Vector::new(0.0, 0.0, -0.005))
+                .friction(STAGE_FRICTION)
+                .friction_combine_rule(multiply),
+            stage,
             &mut bodies,
         );
-        // Arena wall and lid: only blocks meet them, so they can be tall and cheap.
-        let n = 16;
-        let seg = ARENA_RADIUS * (std::f32::consts::PI / n as f32).tan() + 0.01;
+        parts.push((table, Part::Stage));
+        // The stage wall (`edu/frame_wall.stl`): one box per edge of its inner polygon, thick
+        // outwards so nothing tunnels through it.
+        let thickness = 0.02;
+        let n = hulls::WALL_ANGLES.len();
         for k in 0..n {
-            let a = k as f32 * std::f32::consts::TAU / n as f32;
-            let pos = Vector::new(
-                (ARENA_RADIUS + 0.01) * a.cos(),
-                (ARENA_RADIUS + 0.01) * a.sin(),
-                0.2,
-            );
-            colliders.insert_with_parent(
-                ColliderBuilder::cuboid(0.01, seg, 0.2)
-                    .position(Pose::from_parts(pos, Rotation::from_rotation_z(a)))
-                    .collision_groups(groups(WALL, BLOCK)),
-                floor,
+            let (a0, a1) = (hulls::WALL_ANGLES[k], hulls::WALL_ANGLES[(k + 1) % n]);
+            let p0 = Vector::new(a0.cos(), a0.sin(), 0.0) * hulls::WALL_INNER_RADIUS;
+            let p1 = Vector::new(a1.cos(), a1.sin(), 0.0) * hulls::WALL_INNER_RADIUS;
+            let along = p1 - p0;
+            let mid = (p0 + p1) * 0.5;
+            let outward = mid.normalize();
+            let centre = mid + outward * (thickness / 2.0)
+                + Vector::new(0.0, 0.0, hulls::WALL_HEIGHT / 2.0 - 0.001);
+            let yaw = along.y.atan2(along.x);
+            let h = colliders.insert_with_parent(
+                ColliderBuilder::cuboid(along.length() / 2.0, thickness / 2.0, hulls::WALL_HEIGHT / 2.0)
+                    .position(Pose::from_parts(centre, Rotation::from_rotation_z(yaw)))
+                    .friction(STAGE_FRICTION)
+                    .friction_combine_rule(multiply),
+                stage,
                 &mut bodies,
             );
+            parts.push((h, Part::Stage));
         }
-        colliders.insert_with_parent(
-            ColliderBuilder::cuboid(0.3, 0.3, 0.01)
-                .translation(Vector::new(0.0, 0.0, 0.41))
-                .collision_groups(groups(WALL, BLOCK)),
-            floor,
-            &mut bodies,
-        );
 
-        let mut joints = Vec::with_capacity(9);
-        let mut lower_links = Vec::with_capacity(3);
+        let shapes = link_shapes();
+        let inertials = [
+            robot::UPPER_INERTIAL,
+            robot::MIDDLE_INERTIAL,
+            robot::LOWER_INERTIAL,
+        ];
+        let axes = [-Vector::X, Vector::Y, Vector::Y];
+        let anchors = [
+            Vector::ZERO,
+            Vector::from(robot::MIDDLE_JOINT),
+            Vector::from(robot::LOWER_JOINT),
+        ];
+        let mut joints = Vec::with_capacity(3);
+        let mut links = Vec::with_capacity(3);
         for i in 0..3 {
-            let (u, t) = finger_frame(i);
-            let b = finger_base(i);
-            let base = bodies.insert(RigidBodyBuilder::fixed().translation(b));
-            let link = |pos: Vector, com: Vector, mass: f32, inertia: f32| {
-                RigidBodyBuilder::dynamic()
-                    .translation(pos)
-                    .can_sleep(false)
-                    .additional_mass_properties(MassProperties::new(
-                        com,
-                        mass,
-                        Vector::splat(inertia),
-                    ))
-            };
-            let l0 = bodies.insert(link(b, Vector::ZERO, 0.05, 2e-5));
-            let l1 = bodies.insert(link(b, Vector::new(0.0, 0.0, -L1 / 2.0), 0.1, 2.2e-4));
-            let knee = b - Vector::Z * L1;
-            let l2 = bodies.insert(link(knee, Vector::new(0.0, 0.0, -L2 / 2.0), 0.05, 1.3e-4));
-            // Only the lower link touches anything: one capsule ending in the fingertip.
-            colliders.insert_with_parent(
-                ColliderBuilder::capsule_from_endpoints(
-                    Vector::new(0.0, 0.0, -0.06),
-                    Vector::new(0.0, 0.0, -L2),
-                    TIP_RADIUS,
-                )
-                .density(0.0)
-                .friction(1.0)
-                .collision_groups(groups(FINGER, FLOOR | BLOCK)),
-                l2,
-                &mut bodies,
-            );
-            let axes = [u, t, t];
-            let chain = [
-                (base, l0, Vector::ZERO),
-                (l0, l1, Vector::ZERO),
-                (l1, l2, Vector::new(0.0, 0.0, -L1)),
-            ];
-            for (j, (parent, child, anchor)) in chain.into_iter().enumerate() {
+            let poses = robot::link_poses(i, [q[3 * i], q[3 * i + 1], q[3 * i + 2]]);
+            let base = bodies.insert(RigidBodyBuilder::fixed().pose(robot::finger_base(i)));
+            let mut parent = base;
+            let (mut finger_joints, mut finger_links) = (Vec::new(), Vec::new());
+            for j in 0..3 {
+                let mut mprops = mass_properties(&inertials[j]);
+                if j == 2 {
+                    mprops += mass_properties(&robot::TIP_INERTIAL);
+                }
+                let body = bodies.insert(
+                    RigidBodyBuilder::dynamic()
+                        .pose(poses[j])
+                        .can_sleep(false)
+                        .additional_mass_properties(mprops),
+                );
+                let c = colliders.insert_with_parent(
+                    ColliderBuilder::new(shapes[j].clone())
+                        .density(0.0)
+                        .friction(FINGER_FRICTION)
+                        .friction_combine_rule(multiply),
+                    body,
+                    &mut bodies,
+                );
+                parts.push((c, Part::Robot { finger: i, link: j }));
+                // PyBullet skips parent-child contacts by default (URDF_USE_SELF_COLLISION
+                // without INCLUDE_PARENT); other links of the robot collide.
                 let joint = RevoluteJointBuilder::new(axes[j])
-                    .local_anchor1(anchor)
+                    .local_anchor1(anchors[j])
                     .local_anchor2(Vector::ZERO)
-                    .limits([JOINT_LOW[j], JOINT_HIGH[j]])
-                    .motor_model(MotorModel::ForceBased)
-                    .motor_position(q[3 * i + j], KP, KD[j])
-                    .motor_max_force(MAX_TORQUE);
-                joints.push(
+                    .limits([robot::URDF_JOINT_LOW[j], robot::URDF_JOINT_HIGH[j]])
+                    .contacts_enabled(false);
+                finger_joints.push(
                     multibody
-                        .insert(parent, child, joint, true)
+                        .insert(parent, body, joint, true)
                         .expect("finger joint"),
                 );
+                finger_links.push(body);
+                parent = body;
             }
-            lower_links.push(l2);
-        }
-        // Put the joints at `q` (one displacement per joint, whatever multibody it is in),
-        // then forward kinematics.
-        for (k, h) in joints.iter().enumerate() {
-            let (mb, id) = multibody.get_mut(*h).expect("finger multibody");
-            let link = mb.link(id).expect("finger link");
-            let mut disp = vec![0.0; mb.ndofs()];
-            disp[link.assembly_id()] = q[k] - link.joint.coords()[3];
-            mb.apply_displacements(&disp);
+            // Joint positions and velocities; no joint damping (`jointDamping=0.0`), unlike
+            // rapier's default 0.1.
+            let (mb, _) = multibody.get_mut(finger_joints[0]).expect("finger multibody");
+            // Settle the fixed root first: until then rapier counts six free root DoFs.
             mb.forward_kinematics(&bodies, true);
-            mb.update_rigid_bodies(&mut bodies, true);
+            mb.damping_mut().fill(0.0);
+            joints.push(<[MultibodyJointHandle; 3]>::try_from(finger_joints).expect("3 joints"));
+            links.push(<[RigidBodyHandle; 3]>::try_from(finger_links).expect("3 links"));
         }
 
         let mut handles = Vec::with_capacity(blocks.len());
-        for blk in blocks {
+        for (k, blk) in blocks.iter().enumerate() {
             let pose = Pose::from_parts(blk.position, blk.rotation);
             let builder = if blk.fixed {
                 RigidBodyBuilder::fixed()
             } else {
-                RigidBodyBuilder::dynamic().can_sleep(false)
+                RigidBodyBuilder::dynamic()
+                    .can_sleep(false)
+                    .linvel(blk.linvel)
+                    .angvel(blk.angvel)
             };
             let h = bodies.insert(builder.pose(pose));
-            let filter = if blk.fixed {
-                BLOCK | FINGER
-            } else {
-                FLOOR | WALL | BLOCK | FINGER
-            };
             let coll = ColliderBuilder::cuboid(blk.half[0], blk.half[1], blk.half[2])
-                .friction(1.0)
-                .collision_groups(groups(if blk.fixed { FLOOR } else { BLOCK }, filter));
+                .friction(BLOCK_FRICTION)
+                .friction_combine_rule(multiply)
+                .restitution(0.0);
             let coll = if blk.fixed {
                 coll
             } else {
-                coll.mass(BLOCK_MASS)
+                coll.mass(blk.mass)
             };
-            colliders.insert_with_parent(coll, h, &mut bodies);
+            let c = colliders.insert_with_parent(coll, h, &mut bodies);
+            parts.push((c, if blk.fixed { Part::Stage } else { Part::Block(k) }));
             handles.push(h);
         }
 
-        Self {
+        let mut sim = Self {
             pipeline: PhysicsPipeline::new(),
             params,
             islands: IslandManager::new(),
@@ -276,30 +303,60 @@ impl Sim {
             multibody,
             soft: SoftBodySet::new(),
             ccd: CCDSolver::new(),
-            joints: joints.try_into().expect("nine joints"),
-            lower_links: lower_links.try_into().expect("three fingers"),
+            joints: joints.try_into().expect("three fingers"),
+            links: links.try_into().expect("three fingers"),
             blocks: handles,
+            parts,
+            targets: *q,
+            torques: [0.0; 9],
+        };
+        sim.set_joint_state(q, v);
+        sim
+    }
+
+    /// Puts the joints at `q` with velocities `v` (PyBullet's `resetJointState`).
+    fn set_joint_state(&mut self, q: &[f32; 9], v: &[f32; 9]) {
+        for i in 0..3 {
+            let ids: [usize; 3] =
+                std::array::from_fn(|j| self.multibody.get(self.joints[i][j]).expect("joint").1);
+            let (mb, _) = self.multibody.get_mut(self.joints[i][0]).expect("finger");
+            let ndofs = mb.ndofs();
+            let mut disp = vec![0.0; ndofs];
+            let mut vel = vec![0.0; ndofs];
+            for j in 0..3 {
+                let link = mb.link(ids[j]).expect("link");
+                disp[link.assembly_id()] = q[3 * i + j] - link.joint.coords()[3];
+                vel[link.assembly_id()] = v[3 * i + j];
+            }
+            mb.apply_displacements(&disp);
+            mb.generalized_velocity_mut().copy_from_slice(&vel);
+            mb.forward_kinematics(&self.bodies, true);
+            mb.update_rigid_bodies(&mut self.bodies, true);
+            // Link velocities from the body Jacobians (rapier reads them in the next step).
+            for j in 0..3 {
+                let jac = mb.body_jacobian(ids[j]);
+                let twist: [f32; 6] =
+                    std::array::from_fn(|r| (0..ndofs).map(|c| jac[(r, c)] * vel[c]).sum());
+                let rb = &mut self.bodies[self.links[i][j]];
+                rb.set_linvel(Vector::new(twist[0], twist[1], twist[2]), false);
+                rb.set_angvel(Vector::new(twist[3], twist[4], twist[5]), false);
+            }
         }
     }
 
     /// Sets the PD targets of the nine joints.
     pub fn set_targets(&mut self, q: &[f32; 9]) {
-        for (k, h) in self.joints.iter().enumerate() {
-            if let Some((mb, id)) = self.multibody.get_mut(*h)
-                && let Some(link) = mb.link_mut(id)
-            {
-                link.joint
-                    .data
-                    .set_motor_position(JointAxis::AngX, q[k], KP, KD[k % 3]);
-            }
-        }
+        self.targets = *q;
     }
 
-    /// Advances the physics by `n` steps.
+    /// Advances the physics by `n` steps of [`DT`], recomputing the PD torques before each.
     pub fn step(&mut self, n: usize) {
         for _ in 0..n {
+            let (q, v) = self.joint_state();
+            self.torques = robot::pd_torques(&self.targets, &q, &v);
+            self.apply_forces();
             self.pipeline.step(
-                Vector::new(0.0, 0.0, -9.81),
+                Vector::new(0.0, 0.0, GRAVITY),
                 &self.params,
                 &mut self.islands,
                 &mut self.broad,
@@ -316,26 +373,74 @@ impl Sim {
         }
     }
 
+    /// Joint torques (as equal and opposite link torques) and Bullet's link damping.
+    fn apply_forces(&mut self) {
+        let inertials = [
+            robot::UPPER_INERTIAL,
+            robot::MIDDLE_INERTIAL,
+            robot::LOWER_INERTIAL,
+        ];
+        let local_axes = [-Vector::X, Vector::Y, Vector::Y];
+        for i in 0..3 {
+            for j in 0..3 {
+                let rb = &mut self.bodies[self.links[i][j]];
+                rb.reset_forces(false);
+                rb.reset_torques(false);
+            }
+            for j in 0..3 {
+                let h = self.links[i][j];
+                let (pose, linvel, angvel) = {
+                    let rb = &self.bodies[h];
+                    (*rb.position(), rb.linvel(), rb.angvel())
+                };
+                let tau = self.torques[3 * i + j];
+                let axis = pose.rotation * local_axes[j];
+                // Bullet damps each URDF link (the lower link and its tip link separately).
+                let com_world = pose.transform_point(Vector::from(inertials[j].com));
+                let body_com = self.bodies[h].center_of_mass();
+                let v_link = linvel + angvel.cross(com_world - body_com);
+                let damp_torque = -(world_inertia(&inertials[j], &pose) * angvel)
+                    * (robot::LINK_DAMPING + robot::LINK_DAMPING * angvel.length());
+                let rb = &mut self.bodies[h];
+                rb.add_torque(tau * axis + damp_torque, false);
+                rb.add_force_at_point(drag(inertials[j].mass, v_link), com_world, false);
+                if j == 2 {
+                    let tip = pose.transform_point(Vector::from(robot::TIP));
+                    let v_tip = linvel + angvel.cross(tip - body_com);
+                    rb.add_force_at_point(drag(robot::TIP_INERTIAL.mass, v_tip), tip, false);
+                }
+                if j > 0 {
+                    self.bodies[self.links[i][j - 1]].add_torque(-tau * axis, false);
+                }
+            }
+        }
+    }
+
     /// Joint positions and velocities.
     pub fn joint_state(&self) -> ([f32; 9], [f32; 9]) {
         let (mut q, mut v) = ([0.0; 9], [0.0; 9]);
-        for (k, h) in self.joints.iter().enumerate() {
-            if let Some((mb, id)) = self.multibody.get(*h)
-                && let Some(link) = mb.link(id)
-            {
-                q[k] = link.joint.coords()[3];
-                v[k] = mb.joint_velocity(link)[0];
+        for i in 0..3 {
+            for j in 0..3 {
+                let (mb, id) = self.multibody.get(self.joints[i][j]).expect("joint");
+                let link = mb.link(id).expect("link");
+                q[3 * i + j] = link.joint.coords()[3];
+                v[3 * i + j] = mb.joint_velocity(link)[0];
             }
         }
         (q, v)
     }
 
-    /// Fingertip centres.
+    /// Torques applied in the last physics step (PyBullet's `appliedJointMotorTorque`).
+    pub fn torques(&self) -> [f32; 9] {
+        self.torques
+    }
+
+    /// Fingertips (CausalWorld's `end_effector_positions`).
     pub fn fingertips(&self) -> [Vector; 3] {
-        self.lower_links.map(|h| {
-            self.bodies[h]
+        std::array::from_fn(|i| {
+            self.bodies[self.links[i][2]]
                 .position()
-                .transform_point(Vector::new(0.0, 0.0, -L2))
+                .transform_point(Vector::from(robot::TIP))
         })
     }
 
@@ -344,5 +449,46 @@ impl Sim {
         let rb = &self.bodies[self.blocks[k]];
         let p = rb.position();
         (p.translation, p.rotation, rb.linvel(), rb.angvel())
+    }
+
+    /// Deepest penetration among the robot's contacts and among the other bodies' contacts,
+    /// with a description of each pair (CausalWorld's two feasibility checks).
+    pub fn penetrations(&self) -> ((f32, String), (f32, String)) {
+        let mut robot = (0.0f32, String::new());
+        let mut stage = (0.0f32, String::new());
+        let name = |p: Part| match p {
+            Part::Robot { finger, link } => {
+                format!("finger {finger}'s {} link", ["upper", "middle", "lower"][link])
+            }
+            Part::Block(k) => format!("block {k}"),
+            Part::Stage => "the stage".to_string(),
+        };
+        for (a, (ca, pa)) in self.parts.iter().enumerate() {
+            for (cb, pb) in &self.parts[a + 1..] {
+                let adjacent = match (*pa, *pb) {
+                    (Part::Stage, Part::Stage) => true,
+                    (Part::Robot { finger: f1, link: l1 }, Part::Robot { finger: f2, link: l2 }) => {
+                        f1 == f2 && l1.abs_diff(l2) == 1
+                    }
+                    _ => false,
+                };
+                if adjacent {
+                    continue;
+                }
+                let (c1, c2) = (&self.colliders[*ca], &self.colliders[*cb]);
+                let Ok(Some(contact)) =
+                    query::contact(c1.position(), c1.shape(), c2.position(), c2.shape(), 0.0)
+                else {
+                    continue;
+                };
+                let depth = -contact.dist;
+                let is_robot = matches!(pa, Part::Robot { .. }) || matches!(pb, Part::Robot { .. });
+                let slot = if is_robot { &mut robot } else { &mut stage };
+                if depth > slot.0 {
+                    *slot = (depth, format!("{} and {}", name(*pa), name(*pb)));
+                }
+            }
+        }
+        (robot, stage)
     }
 }
