@@ -59,6 +59,15 @@ pub enum EnvCommand {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Drive a TriFinger env with JSON commands on stdin (reset, step, targets, teleport);
+    /// one JSON answer per line on stdout. For the CausalWorld peer test in benches/peers.
+    Trace {
+        /// TriFinger env name, e.g. `trifinger/pushing`.
+        name: String,
+        /// Env config fields as a JSON object, e.g. `{"skip_frame": 3}`.
+        #[arg(long, default_value = "{}")]
+        config: String,
+    },
 }
 
 /// `moc train ...`.
@@ -168,6 +177,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Env { command } => match command {
             EnvCommand::Describe { name } => crate::envcmd::describe(&name),
             EnvCommand::Bench { name, steps, seed } => crate::envcmd::bench(&name, steps, seed),
+            EnvCommand::Trace { name, config } => crate::envcmd::trace(&name, &config),
         },
         Command::Train(args) => crate::train::cli_train(&args),
         Command::Run(args) => crate::runner::cli_run(&args),

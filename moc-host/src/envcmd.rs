@@ -1,4 +1,5 @@
-//! `moc env describe` and `moc env bench`: an env's spec as JSON, and its single-core speed.
+//! `moc env describe`, `moc env bench` and `moc env trace`: an env's spec as JSON, its
+//! single-core speed, and a TriFinger env driven by JSON lines (the CausalWorld peer test).
 
 use std::time::Instant;
 
@@ -91,5 +92,15 @@ pub fn bench(name: &str, steps: u64, seed: u64) -> anyhow::Result<()> {
         "steps_per_second": steps as f64 / seconds.max(1e-12),
     });
     println!("{out}");
+    Ok(())
+}
+
+/// Runs the TriFinger trace protocol (`moc_envs::trifinger::trace`) on stdin and stdout for env
+/// `name` with config fields `config` (a JSON object).
+pub fn trace(name: &str, config: &str) -> anyhow::Result<()> {
+    let config: Value =
+        serde_json::from_str(config).with_context(|| format!("--config is not JSON: {config}"))?;
+    let stdin = std::io::stdin();
+    moc_envs::trifinger::trace::run(name, &config, stdin.lock(), std::io::stdout().lock())?;
     Ok(())
 }

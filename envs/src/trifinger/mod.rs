@@ -244,12 +244,14 @@ fn space(low: &[f32], high: &[f32], reps: usize) -> BoxSpace {
 pub fn task_spaces(task: Task) -> (BoxSpace, BoxSpace) {
     use task::*;
     let h = BLOCK_HALF;
-    let floor = space(
-        &[0.0, -PI, h, -PI],
-        &[SPACE_A_RADIUS, PI, h, PI],
-        1,
-    );
-    let lifted = |n| space(&[0.0, -PI, h, -PI], &[SPACE_A_RADIUS, PI, SPACE_A_HEIGHT, PI], n);
+    let floor = space(&[0.0, -PI, h, -PI], &[SPACE_A_RADIUS, PI, h, PI], 1);
+    let lifted = |n| {
+        space(
+            &[0.0, -PI, h, -PI],
+            &[SPACE_A_RADIUS, PI, SPACE_A_HEIGHT, PI],
+            n,
+        )
+    };
     match task {
         // Goals: `goal_60/120/300` cylindrical positions, up to the default `goal_300` height
         // (0.16, above space_a's 0.15); start: the robot's joint bounds (space_a's
@@ -304,10 +306,7 @@ pub fn default_task(task: Task) -> TaskSpec {
     };
     let (initial, goal): (Vec<f32>, Vec<f32>) = match task {
         // `default_goal_60/120/300` = (0, 0, 0.10 / 0.13 / 0.16).
-        Task::Reaching => (
-            rest,
-            vec![0.0, 0.0, 0.10, 0.0, 0.0, 0.13, 0.0, 0.0, 0.16],
-        ),
+        Task::Reaching => (rest, vec![0.0, 0.0, 0.10, 0.0, 0.0, 0.13, 0.0, 0.0, 0.16]),
         // `tool_block_position=[0, -0.08, 0.0325]`, `goal_block_position=[0, 0.08, 0.0325]`.
         Task::Pushing => (cyl(0.0, -0.08, h).to_vec(), cyl(0.0, 0.08, h).to_vec()),
         // `tool_block_position=[0, 0, 0.0325]`, `goal_height=0.15`.
@@ -520,7 +519,10 @@ impl TriFinger {
             joint_velocities: v,
             torques: self.sim.torques(),
             blocks: (0..self.task.n_blocks())
-                .map(|k| self.block_pose(k))
+                .map(|k| {
+                    let (p, r) = self.block_pose(k);
+                    (p, task::bullet_quaternion(r))
+                })
                 .collect(),
         }
     }
@@ -539,7 +541,12 @@ impl TriFinger {
             &robot::JOINT_HIGH.repeat(3),
         );
         w.uniform(&v, -obs::JOINT_VELOCITY, obs::JOINT_VELOCITY);
-        let tips: Vec<f32> = self.sim.fingertips().iter().flat_map(|p| p.to_array()).collect();
+        let tips: Vec<f32> = self
+            .sim
+            .fingertips()
+            .iter()
+            .flat_map(|p| p.to_array())
+            .collect();
         w.field(
             &tips,
             &obs::POSITION_LOW.repeat(3),
@@ -557,9 +564,13 @@ impl TriFinger {
             w.type_id(obs::TYPE_BLOCK);
             w.size(size);
             w.position(p.to_array());
-            w.orientation(r.to_array());
+            w.orientation(task::bullet_quaternion(r).to_array());
             w.uniform(&lv.to_array(), -obs::LINEAR_VELOCITY, obs::LINEAR_VELOCITY);
-            w.uniform(&av.to_array(), -obs::ANGULAR_VELOCITY, obs::ANGULAR_VELOCITY);
+            w.uniform(
+                &av.to_array(),
+                -obs::ANGULAR_VELOCITY,
+                obs::ANGULAR_VELOCITY,
+            );
         }
         for g in &self.goals {
             w.type_id(obs::TYPE_GOAL);
@@ -611,8 +622,10 @@ impl TriFinger {
             (Some(i), None) => {
                 let mut g = fg;
                 if self.task == Task::PickAndPlace
-                    && let (Some(si), Some(sg)) =
-                        (task::pick_and_place_side(i[1]), task::pick_and_place_side(g[1]))
+                    && let (Some(si), Some(sg)) = (
+                        task::pick_and_place_side(i[1]),
+                        task::pick_and_place_side(g[1]),
+                    )
                     && si == sg
                 {
                     g[1] = -g[1];
@@ -696,12 +709,15 @@ impl TriFinger {
             Task::Stacking2 => (0..2)
                 .map(|k| GoalShape {
                     position: from_cylindrical(goal[0], goal[1], goal[2] * (0.5 + k as f32)),
-                    rotation: Rotation::from_rotation_z(goal[3]),
+                    rotation: task::bullet_quaternion(Rotation::from_rotation_z(goal[3])),
                 })
                 .collect(),
             _ => {
                 let (position, rotation) = task::pose_of(goal);
-                vec![GoalShape { position, rotation }]
+                vec![GoalShape {
+                    position,
+                    rotation: task::bullet_quaternion(rotation),
+                }]
             }
         }
     }
@@ -893,11 +909,11 @@ mod tests {
         }
         // CausalWorld 1.2's first pushing observation (benches/peers: `env.reset()`), to 1e-4.
         let want = [
-            1.0, 0.22179, 0.4335, -0.2618, 0.22179, 0.4335, -0.2618, 0.22179, 0.4335, -0.2618,
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.1189, 0.31727, -0.77655, 0.33422,
-            -0.05567, -0.77655, -0.21532, -0.26161, -0.77655, 1.0, 0.0, 0.0, 0.0, 0.0, -0.16,
-            -0.87, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0,
-            0.16, -0.87, 0.0, 0.0, 0.0, 0.1,
+            1.0, 0.22179, 0.4335, -0.2618, 0.22179, 0.4335, -0.2618, 0.22179, 0.4335, -0.2618, 0.0,
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.1189, 0.31727, -0.77655, 0.33422, -0.05567,
+            -0.77655, -0.21532, -0.26161, -0.77655, 1.0, 0.0, 0.0, 0.0, 0.0, -0.16, -0.87, 0.0,
+            0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.16, -0.87,
+            0.0, 0.0, 0.0, 0.1,
         ];
         let obs = env(Task::Pushing).reset(0, &TaskSpec::default()).unwrap();
         for (k, (a, b)) in obs.iter().zip(want).enumerate() {
@@ -919,7 +935,11 @@ mod tests {
                 skip_frame: Some(skip),
                 ..TriFingerConfig::default()
             };
-            assert_eq!(config.resolve(task).unwrap().episode_length, len, "{task:?} {skip}");
+            assert_eq!(
+                config.resolve(task).unwrap().episode_length,
+                len,
+                "{task:?} {skip}"
+            );
         }
         let paper = TriFingerConfig {
             setting: Setting::Paper,
@@ -928,9 +948,20 @@ mod tests {
         let s = paper.resolve(Task::Pushing).unwrap();
         assert_eq!((s.skip_frame, s.goal_resample_every), (3, 2));
         assert_eq!(s.dense_reward_weights, vec![750.0, 250.0, 0.0]);
-        assert_eq!(paper.resolve(Task::Stacking2).unwrap().goal_resample_every, 1);
-        assert_eq!(paper.resolve(Task::PickAndPlace).unwrap().fractional_reward_weight, 1.0);
-        let cw = TriFingerConfig::default().resolve(Task::PickAndPlace).unwrap();
+        assert_eq!(
+            paper.resolve(Task::Stacking2).unwrap().goal_resample_every,
+            1
+        );
+        assert_eq!(
+            paper
+                .resolve(Task::PickAndPlace)
+                .unwrap()
+                .fractional_reward_weight,
+            1.0
+        );
+        let cw = TriFingerConfig::default()
+            .resolve(Task::PickAndPlace)
+            .unwrap();
         assert_eq!((cw.skip_frame, cw.goal_resample_every), (10, 0));
         assert_eq!(cw.fractional_reward_weight, 0.0);
     }
@@ -942,12 +973,20 @@ mod tests {
             ..TriFingerConfig::default()
         };
         let e = bad.resolve(Task::Pushing).unwrap_err().to_string();
-        assert!(e.contains("dense_reward_weights") && e.contains("3 finite"), "{e}");
+        assert!(
+            e.contains("dense_reward_weights") && e.contains("3 finite"),
+            "{e}"
+        );
         let bad = TriFingerConfig {
             skip_frame: Some(0),
             ..TriFingerConfig::default()
         };
-        assert!(bad.resolve(Task::Reaching).unwrap_err().to_string().contains("skip_frame"));
+        assert!(
+            bad.resolve(Task::Reaching)
+                .unwrap_err()
+                .to_string()
+                .contains("skip_frame")
+        );
     }
 
     #[test]
@@ -979,7 +1018,11 @@ mod tests {
         assert_eq!(tasks[2], tasks[3]);
         assert_ne!(tasks[3], tasks[4]);
         // The start stays CausalWorld's default; only the goal moves.
-        assert!(tasks.iter().all(|t| t.initial_state == default_task(Task::Pushing).initial_state));
+        assert!(
+            tasks
+                .iter()
+                .all(|t| t.initial_state == default_task(Task::Pushing).initial_state)
+        );
         let defaults = env_default_samples(Task::Pushing);
         assert!(defaults.iter().all(|t| *t == default_task(Task::Pushing)));
     }

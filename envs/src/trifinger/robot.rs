@@ -119,8 +119,7 @@ pub fn finger_base(i: usize) -> Pose {
 pub fn link_poses(i: usize, q: [f32; 3]) -> [Pose; 3] {
     // Axes: upper `-x`, middle and lower `+y` (URDF `<axis>`).
     let upper = finger_base(i) * Pose::from_rotation(Rotation::from_rotation_x(-q[0]));
-    let middle =
-        upper * Pose::from_parts(v3(MIDDLE_JOINT), Rotation::from_rotation_y(q[1]));
+    let middle = upper * Pose::from_parts(v3(MIDDLE_JOINT), Rotation::from_rotation_y(q[1]));
     let lower = middle * Pose::from_parts(v3(LOWER_JOINT), Rotation::from_rotation_y(q[2]));
     [upper, middle, lower]
 }
@@ -205,11 +204,23 @@ mod tests {
         let zero = fingertips(&[0.0; 9]);
         assert!(close(zero[0], [-0.05945, 0.0455, 0.009], 1e-5), "{zero:?}");
         assert!(close(zero[1], [0.06913, 0.02874, 0.009], 1e-5), "{zero:?}");
-        assert!(close(zero[2], [-0.00968, -0.07424, 0.009], 1e-5), "{zero:?}");
+        assert!(
+            close(zero[2], [-0.00968, -0.07424, 0.009], 1e-5),
+            "{zero:?}"
+        );
         let rest = fingertips(&std::array::from_fn(|k| REST_POSE[k % 3]));
-        assert!(close(rest[0], [-0.05945, 0.15864, 0.05586], 1e-4), "{rest:?}");
-        assert!(close(rest[1], [0.16711, -0.02783, 0.05586], 1e-4), "{rest:?}");
-        assert!(close(rest[2], [-0.10766, -0.1308, 0.05586], 1e-4), "{rest:?}");
+        assert!(
+            close(rest[0], [-0.05945, 0.15864, 0.05586], 1e-4),
+            "{rest:?}"
+        );
+        assert!(
+            close(rest[1], [0.16711, -0.02783, 0.05586], 1e-4),
+            "{rest:?}"
+        );
+        assert!(
+            close(rest[2], [-0.10766, -0.1308, 0.05586], 1e-4),
+            "{rest:?}"
+        );
         let q = fingertips(&[0.3, 0.5, -1.0, 0.3, 0.5, -1.0, 0.3, 0.5, -1.0]);
         assert!(close(q[0], [-0.13978, 0.0455, 0.07828], 1e-4), "{q:?}");
         assert!(close(q[1], [0.1093, 0.09831, 0.07828], 1e-4), "{q:?}");

@@ -156,6 +156,9 @@ impl Sim {
             // Contacts here move by millimetres: rapier's default 5 cm recycling distance would
             // keep stale contact points while a fingertip slides along a block.
             normalized_contact_recycle_distance: 1e-3,
+            // Bullet solves Coulomb friction per contact point; rapier's default simplified
+            // model adds a twist constraint that stops a pushed block from turning.
+            friction_model: FrictionModel::Coulomb,
             ..Default::default()
         };
         let mut bodies = RigidBodySet::new();
@@ -187,14 +190,19 @@ impl Sim {
             let along = p1 - p0;
             let mid = (p0 + p1) * 0.5;
             let outward = mid.normalize();
-            let centre = mid + outward * (thickness / 2.0)
+            let centre = mid
+                + outward * (thickness / 2.0)
                 + Vector::new(0.0, 0.0, hulls::WALL_HEIGHT / 2.0 - 0.001);
             let yaw = along.y.atan2(along.x);
             let h = colliders.insert_with_parent(
-                ColliderBuilder::cuboid(along.length() / 2.0, thickness / 2.0, hulls::WALL_HEIGHT / 2.0)
-                    .position(Pose::from_parts(centre, Rotation::from_rotation_z(yaw)))
-                    .friction(STAGE_FRICTION)
-                    .friction_combine_rule(multiply),
+                ColliderBuilder::cuboid(
+                    along.length() / 2.0,
+                    thickness / 2.0,
+                    hulls::WALL_HEIGHT / 2.0,
+                )
+                .position(Pose::from_parts(centre, Rotation::from_rotation_z(yaw)))
+                .friction(STAGE_FRICTION)
+                .friction_combine_rule(multiply),
                 stage,
                 &mut bodies,
             );
@@ -257,7 +265,9 @@ impl Sim {
             }
             // Joint positions and velocities; no joint damping (`jointDamping=0.0`), unlike
             // rapier's default 0.1.
-            let (mb, _) = multibody.get_mut(finger_joints[0]).expect("finger multibody");
+            let (mb, _) = multibody
+                .get_mut(finger_joints[0])
+                .expect("finger multibody");
             // Settle the fixed root first: until then rapier counts six free root DoFs.
             mb.forward_kinematics(&bodies, true);
             mb.damping_mut().fill(0.0);
@@ -281,13 +291,16 @@ impl Sim {
                 .friction(BLOCK_FRICTION)
                 .friction_combine_rule(multiply)
                 .restitution(0.0);
-            let coll = if blk.fixed {
-                coll
-            } else {
-                coll.mass(blk.mass)
-            };
+            let coll = if blk.fixed { coll } else { coll.mass(blk.mass) };
             let c = colliders.insert_with_parent(coll, h, &mut bodies);
-            parts.push((c, if blk.fixed { Part::Stage } else { Part::Block(k) }));
+            parts.push((
+                c,
+                if blk.fixed {
+                    Part::Stage
+                } else {
+                    Part::Block(k)
+                },
+            ));
             handles.push(h);
         }
 
@@ -458,7 +471,10 @@ impl Sim {
         let mut stage = (0.0f32, String::new());
         let name = |p: Part| match p {
             Part::Robot { finger, link } => {
-                format!("finger {finger}'s {} link", ["upper", "middle", "lower"][link])
+                format!(
+                    "finger {finger}'s {} link",
+                    ["upper", "middle", "lower"][link]
+                )
             }
             Part::Block(k) => format!("block {k}"),
             Part::Stage => "the stage".to_string(),
@@ -467,9 +483,16 @@ impl Sim {
             for (cb, pb) in &self.parts[a + 1..] {
                 let adjacent = match (*pa, *pb) {
                     (Part::Stage, Part::Stage) => true,
-                    (Part::Robot { finger: f1, link: l1 }, Part::Robot { finger: f2, link: l2 }) => {
-                        f1 == f2 && l1.abs_diff(l2) == 1
-                    }
+                    (
+                        Part::Robot {
+                            finger: f1,
+                            link: l1,
+                        },
+                        Part::Robot {
+                            finger: f2,
+                            link: l2,
+                        },
+                    ) => f1 == f2 && l1.abs_diff(l2) == 1,
                     _ => false,
                 };
                 if adjacent {

@@ -405,6 +405,43 @@ pub fn cylindrical(p: Vector) -> [f32; 3] {
     [(p.x * p.x + p.y * p.y).sqrt(), p.y.atan2(p.x), p.z]
 }
 
+/// The quaternion PyBullet reports for rotation `q`: it stores orientations as matrices and
+/// reads them back with `btMatrix3x3::getRotation`, which makes `w` positive when the trace is
+/// positive and otherwise the component of the largest diagonal entry (probed:
+/// `resetBasePositionAndOrientation` with `z < 0, w > 0` near yaw -3 reads back `z > 0, w < 0`).
+/// CausalWorld's observations and its `2 arccos(w)` angle terms see this sign.
+pub fn bullet_quaternion(q: Rotation) -> Rotation {
+    let m = rapier3d::math::Matrix::from_quat(q.normalize());
+    // m.col(c)[r] is row r, column c; Bullet's m_el[r][c].
+    let e = |r: usize, c: usize| m.col(c)[r];
+    let trace = e(0, 0) + e(1, 1) + e(2, 2);
+    let mut t = [0.0f32; 4];
+    if trace > 0.0 {
+        let s = (trace + 1.0).sqrt();
+        t[3] = s * 0.5;
+        let s = 0.5 / s;
+        t[0] = (e(2, 1) - e(1, 2)) * s;
+        t[1] = (e(0, 2) - e(2, 0)) * s;
+        t[2] = (e(1, 0) - e(0, 1)) * s;
+    } else {
+        let i = if e(0, 0) < e(1, 1) {
+            if e(1, 1) < e(2, 2) { 2 } else { 1 }
+        } else if e(0, 0) < e(2, 2) {
+            2
+        } else {
+            0
+        };
+        let (j, k) = ((i + 1) % 3, (i + 2) % 3);
+        let s = (e(i, i) - e(j, j) - e(k, k) + 1.0).sqrt();
+        t[i] = s * 0.5;
+        let s = 0.5 / s;
+        t[3] = (e(k, j) - e(j, k)) * s;
+        t[j] = (e(j, i) + e(i, j)) * s;
+        t[k] = (e(k, i) + e(i, k)) * s;
+    }
+    Rotation::from_xyzw(t[0], t[1], t[2], t[3])
+}
+
 /// Yaw of a rotation about z.
 pub fn yaw_of(q: Rotation) -> f32 {
     (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z))
@@ -435,7 +472,12 @@ pub fn pick_and_place_side(theta: f32) -> Option<f32> {
 
 /// The start block of pick_and_place's `sample_new_goal` on `side` (`[0.09, side pi/2, h]`).
 pub fn pick_and_place_start(side: f32) -> [f32; 4] {
-    [PICK_AND_PLACE_START_RADIUS, side * FRAC_PI_2, BLOCK_HALF, 0.0]
+    [
+        PICK_AND_PLACE_START_RADIUS,
+        side * FRAC_PI_2,
+        BLOCK_HALF,
+        0.0,
+    ]
 }
 
 /// `theta` range of the full circle, for bounds.
@@ -470,7 +512,11 @@ mod tests {
 
     #[test]
     fn reaching_terms() {
-        let goals = [goal([0.0, 0.0, 0.1]), goal([0.0, 0.0, 0.13]), goal([0.0, 0.0, 0.16])];
+        let goals = [
+            goal([0.0, 0.0, 0.1]),
+            goal([0.0, 0.0, 0.13]),
+            goal([0.0, 0.0, 0.16]),
+        ];
         let mut prev = state([[0.0, 0.0, 0.2], [0.0, 0.0, 0.13], [0.0, 0.0, 0.16]], &[]);
         prev.joint_velocities[0] = 1.0;
         let mut now = state([[0.0, 0.0, 0.15], [0.0, 0.03, 0.13], [0.0, 0.0, 0.16]], &[]);
@@ -556,7 +602,10 @@ mod tests {
         assert!(close(r[1], -0.10));
         assert!(close(r[2], 0.01 - 0.02), "{r:?}");
         assert!(close(r[3], -0.02));
-        assert!(close(r[5], -frobenius(&now.tips, Vector::new(0.0, 0.02, 0.05))));
+        assert!(close(
+            r[5],
+            -frobenius(&now.tips, Vector::new(0.0, 0.02, 0.05))
+        ));
         // Outside distances: finger 0 is 0.18 away in y (beyond 0.065), others inside.
         assert!(close(r[6], -0.0), "{r:?}");
         assert!(close(r[7], -2.0), "{r:?}");
@@ -601,28 +650,52 @@ mod tests {
 
     #[test]
     fn stacking2_gates() {
-        let goals = [goal([0.05, 0.0, BLOCK_HALF]), goal([0.05, 0.0, 3.0 * BLOCK_HALF])];
+        let goals = [
+            goal([0.05, 0.0, BLOCK_HALF]),
+            goal([0.05, 0.0, 3.0 * BLOCK_HALF]),
+        ];
         // Lower block not placed: terms 0 and 1 toward block 1's goal, 2 and 3 zero.
-        let prev = state([[0.0, 0.0, 0.1]; 3], &[[0.0, 0.0, BLOCK_HALF], [0.0, 0.1, BLOCK_HALF]]);
-        let now = state([[0.0, 0.0, 0.1]; 3], &[[0.01, 0.0, BLOCK_HALF], [0.0, 0.1, BLOCK_HALF]]);
+        let prev = state(
+            [[0.0, 0.0, 0.1]; 3],
+            &[[0.0, 0.0, BLOCK_HALF], [0.0, 0.1, BLOCK_HALF]],
+        );
+        let now = state(
+            [[0.0, 0.0, 0.1]; 3],
+            &[[0.01, 0.0, BLOCK_HALF], [0.0, 0.1, BLOCK_HALF]],
+        );
         let r = dense_terms(Task::Stacking2, &Memory::at_reset(&prev), &now, &goals);
         assert!(close(r[1], 0.05 - 0.04), "{r:?}");
         assert_eq!((r[2], r[3]), (0.0, 0.0));
         // Lower block placed (within 2 cm): the second block's terms.
-        let prev = state([[0.0, 0.1, 0.1]; 3], &[[0.05, 0.0, BLOCK_HALF], [0.0, 0.1, 0.06]]);
-        let now = state([[0.0, 0.1, 0.1]; 3], &[[0.05, 0.0, BLOCK_HALF], [0.0, 0.1, 0.08]]);
+        let prev = state(
+            [[0.0, 0.1, 0.1]; 3],
+            &[[0.05, 0.0, BLOCK_HALF], [0.0, 0.1, 0.06]],
+        );
+        let now = state(
+            [[0.0, 0.1, 0.1]; 3],
+            &[[0.05, 0.0, BLOCK_HALF], [0.0, 0.1, 0.08]],
+        );
         let r = dense_terms(Task::Stacking2, &Memory::at_reset(&prev), &now, &goals);
         assert_eq!(r[1], 0.0);
-        assert!(close(r[2], (3.0 * BLOCK_HALF - 0.06) - (3.0 * BLOCK_HALF - 0.08)), "{r:?}");
+        assert!(
+            close(r[2], (3.0 * BLOCK_HALF - 0.06) - (3.0 * BLOCK_HALF - 0.08)),
+            "{r:?}"
+        );
         assert_eq!(r[3], 0.0, "block 2 is below its goal height");
         // Above its goal height: the horizontal term opens.
         let prev = state([[0.0; 3]; 3], &[[0.05, 0.0, BLOCK_HALF], [0.0, 0.1, 0.12]]);
-        let now = state([[0.0; 3]; 3], &[[0.05, 0.0, BLOCK_HALF], [0.05, 0.05, 0.12]]);
+        let now = state(
+            [[0.0; 3]; 3],
+            &[[0.05, 0.0, BLOCK_HALF], [0.05, 0.05, 0.12]],
+        );
         let r = dense_terms(Task::Stacking2, &Memory::at_reset(&prev), &now, &goals);
         let before = (0.05f32 * 0.05 + 0.1 * 0.1).sqrt();
         assert!(close(r[3], before - 0.05), "{r:?}");
         // Right above block 1 (within 5 mm): the height term closes.
-        let now = state([[0.0; 3]; 3], &[[0.05, 0.0, BLOCK_HALF], [0.052, 0.0, 0.12]]);
+        let now = state(
+            [[0.0; 3]; 3],
+            &[[0.05, 0.0, BLOCK_HALF], [0.052, 0.0, 0.12]],
+        );
         let r = dense_terms(Task::Stacking2, &Memory::at_reset(&prev), &now, &goals);
         assert_eq!(r[2], 0.0);
     }
@@ -639,10 +712,36 @@ mod tests {
         turned.blocks[0].1 = Rotation::from_rotation_z(PI / 4.0);
         assert!(close(goal_reward(Task::Pushing, &turned, &g), 1.0));
         // Two goals, one block on the lower: half the goal volume.
-        let goals = [goal([0.0, 0.0, BLOCK_HALF]), goal([0.0, 0.0, 3.0 * BLOCK_HALF])];
-        let one = state([[0.0; 3]; 3], &[[0.0, 0.0, BLOCK_HALF], [0.3, 0.0, BLOCK_HALF]]);
+        let goals = [
+            goal([0.0, 0.0, BLOCK_HALF]),
+            goal([0.0, 0.0, 3.0 * BLOCK_HALF]),
+        ];
+        let one = state(
+            [[0.0; 3]; 3],
+            &[[0.0, 0.0, BLOCK_HALF], [0.3, 0.0, BLOCK_HALF]],
+        );
         assert!(close(goal_reward(Task::Stacking2, &one, &goals), 0.5));
         assert!(success(Task::Pushing, 0.91) && !success(Task::Pushing, 0.9));
+    }
+
+    #[test]
+    fn quaternions_read_back_with_bullets_sign() {
+        // PyBullet 3.2.7: (0.0284, -0.0481, -0.996, 0.0694) reads back negated; yaw 0.5 and
+        // yaw 3.0 (z > 0 already) keep their sign.
+        let q = Rotation::from_xyzw(0.0284, -0.0481, -0.996, 0.0694).normalize();
+        let b = bullet_quaternion(q);
+        assert!(
+            (b.z - 0.996).abs() < 1e-3 && (b.w + 0.0694).abs() < 1e-3,
+            "{b:?}"
+        );
+        for yaw in [0.5f32, 3.0, -1.0] {
+            let q = Rotation::from_rotation_z(yaw);
+            let b = bullet_quaternion(q);
+            assert!(b.dot(q) > 0.0 || yaw.abs() > 2.0, "{yaw}: {b:?}");
+            assert!(b.dot(q).abs() > 1.0 - 1e-5, "same rotation");
+        }
+        let b = bullet_quaternion(Rotation::from_rotation_z(-3.0));
+        assert!(b.z > 0.0 && b.w < 0.0, "{b:?}");
     }
 
     #[test]

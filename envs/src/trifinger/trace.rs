@@ -42,12 +42,15 @@ enum Command {
 
 /// The task registered as `name`; the error lists the TriFinger names.
 pub fn task_named(name: &str) -> Result<Task> {
-    Task::ALL.into_iter().find(|t| t.name() == name).ok_or_else(|| {
-        MocError::invalid(format!(
-            "unknown TriFinger env `{name}` (one of: {})",
-            Task::ALL.map(|t| t.name()).join(", ")
-        ))
-    })
+    Task::ALL
+        .into_iter()
+        .find(|t| t.name() == name)
+        .ok_or_else(|| {
+            MocError::invalid(format!(
+                "unknown TriFinger env `{name}` (one of: {})",
+                Task::ALL.map(|t| t.name()).join(", ")
+            ))
+        })
 }
 
 fn state_json(env: &TriFinger, obs: &[f32]) -> Value {
@@ -55,7 +58,13 @@ fn state_json(env: &TriFinger, obs: &[f32]) -> Value {
     let blocks: Vec<Vec<f32>> = (0..env.task().n_blocks())
         .map(|k| {
             let (p, r, lv, av) = env.block_state(k);
-            [p.to_array().as_slice(), &r.to_array(), &lv.to_array(), &av.to_array()].concat()
+            [
+                p.to_array().as_slice(),
+                &r.to_array(),
+                &lv.to_array(),
+                &av.to_array(),
+            ]
+            .concat()
         })
         .collect();
     json!({
@@ -72,7 +81,10 @@ fn step_json(env: &TriFinger, s: &Step) -> Value {
     let o = out.as_object_mut().expect("object");
     o.insert("reward".into(), json!(s.reward));
     o.insert("terms".into(), json!(env.last_terms()));
-    o.insert("fractional_success".into(), json!(s.info.fractional_success));
+    o.insert(
+        "fractional_success".into(),
+        json!(s.info.fractional_success),
+    );
     o.insert("success".into(), json!(s.info.success));
     o.insert("truncated".into(), json!(s.truncated));
     out
@@ -91,47 +103,59 @@ pub fn run(name: &str, config: &Value, input: impl BufRead, mut output: impl Wri
         }
         let command: Command = serde_json::from_str(&line)
             .map_err(|e| MocError::invalid(format!("trace input line {}: {e}", n + 1)))?;
-        let answer = match command {
-            Command::Reset {
-                seed,
-                initial_state,
-                goal,
-            } => {
-                let obs = env.reset(seed, &TaskSpec {
-                    initial_state,
-                    goal,
-                })?;
-                state_json(&env, &obs)
-            }
-            Command::Step(action) => {
-                let s = env.step(&action)?;
-                step_json(&env, &s)
-            }
-            Command::Targets(q) => {
-                let s = env.step(&env.action_for(&q))?;
-                step_json(&env, &s)
-            }
-            Command::Teleport { q, v, blocks } => {
-                let blocks: Vec<(Vector, Rotation, Vector, Vector)> = blocks
-                    .iter()
-                    .map(|b| {
-                        (
-                            Vector::new(b[0], b[1], b[2]),
-                            Rotation::from_xyzw(b[3], b[4], b[5], b[6]).normalize(),
-                            Vector::new(b[7], b[8], b[9]),
-                            Vector::new(b[10], b[11], b[12]),
-                        )
-                    })
-                    .collect();
-                let s = env.teleport(&q, &v, &blocks)?;
-                step_json(&env, &s)
-            }
+        let answer = match answer(&mut env, command) {
+            Ok(a) => a,
+            // A command the env refuses (an infeasible teleport, a bad task) is answered, not
+            // fatal: the driver decides.
+            Err(e) => json!({ "error": e.to_string() }),
         };
         writeln!(output, "{answer}")
             .and_then(|_| output.flush())
             .map_err(|e| MocError::invalid(format!("trace output: {e}")))?;
     }
     Ok(())
+}
+
+fn answer(env: &mut TriFinger, command: Command) -> Result<Value> {
+    Ok(match command {
+        Command::Reset {
+            seed,
+            initial_state,
+            goal,
+        } => {
+            let obs = env.reset(
+                seed,
+                &TaskSpec {
+                    initial_state,
+                    goal,
+                },
+            )?;
+            state_json(env, &obs)
+        }
+        Command::Step(action) => {
+            let s = env.step(&action)?;
+            step_json(env, &s)
+        }
+        Command::Targets(q) => {
+            let s = env.step(&env.action_for(&q))?;
+            step_json(env, &s)
+        }
+        Command::Teleport { q, v, blocks } => {
+            let blocks: Vec<(Vector, Rotation, Vector, Vector)> = blocks
+                .iter()
+                .map(|b| {
+                    (
+                        Vector::new(b[0], b[1], b[2]),
+                        Rotation::from_xyzw(b[3], b[4], b[5], b[6]).normalize(),
+                        Vector::new(b[7], b[8], b[9]),
+                        Vector::new(b[10], b[11], b[12]),
+                    )
+                })
+                .collect();
+            let s = env.teleport(&q, &v, &blocks)?;
+            step_json(env, &s)
+        }
+    })
 }
 
 #[cfg(test)]
@@ -146,7 +170,13 @@ mod tests {
             "{\"step\": [0, 0, 0, 0, 0, 0, 0, 0, 0]}\n",
         );
         let mut out = Vec::new();
-        run("trifinger/pushing", &json!({"skip_frame": 3}), input.as_bytes(), &mut out).unwrap();
+        run(
+            "trifinger/pushing",
+            &json!({"skip_frame": 3}),
+            input.as_bytes(),
+            &mut out,
+        )
+        .unwrap();
         let lines: Vec<Value> = String::from_utf8(out)
             .unwrap()
             .lines()
@@ -158,8 +188,21 @@ mod tests {
         assert_eq!(lines[2]["blocks"][0].as_array().unwrap().len(), 13);
         let e = run("trifinger/nope", &json!({}), "".as_bytes(), Vec::new()).unwrap_err();
         assert!(e.to_string().contains("trifinger/pushing"), "{e}");
-        let e = run("trifinger/pushing", &json!({}), "{\"jump\": 1}\n".as_bytes(), Vec::new())
-            .unwrap_err();
+        let e = run(
+            "trifinger/pushing",
+            &json!({}),
+            "{\"jump\": 1}\n".as_bytes(),
+            Vec::new(),
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("line 1"), "{e}");
+        // A refused command is answered with its error and the session goes on.
+        let mut out = Vec::new();
+        let input = "{\"reset\": {\"goal\": [9, 0, 0, 0]}}\n{\"reset\": {}}\n";
+        run("trifinger/pushing", &json!({}), input.as_bytes(), &mut out).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert!(lines[0].contains("task.goal[0]"), "{}", lines[0]);
+        assert!(lines[1].contains("\"obs\""));
     }
 }
