@@ -4,9 +4,9 @@
 use moc_api::rand::{Rng, SeedableRng};
 use moc_api::rand_chacha::ChaCha8Rng;
 use moc_api::{EnvConfig, Environment, PluginKind, TaskSpec};
-use moc_envs::rapier3d::prelude::Vector;
-use moc_envs::trifinger::sim::{self, BLOCK_HALF};
-use moc_envs::trifinger::{Task, TriFinger, TriFingerConfig, from_cylindrical};
+use moc_envs::trifinger::{
+    BLOCK_HALF, Setting, Task, TriFinger, TriFingerConfig, from_cylindrical, hulls, robot, scripted,
+};
 
 const TRIFINGER: [(&str, usize); 5] = [
     ("trifinger/reaching", 37),
@@ -140,7 +140,7 @@ fn robustness(name: &str, random_steps: usize, extreme_steps: usize) {
                 "{name}: block below the floor at step {t}: {p:?}"
             );
             assert!(
-                (p[0] * p[0] + p[1] * p[1]).sqrt() < sim::ARENA_RADIUS,
+                (p[0] * p[0] + p[1] * p[1]).sqrt() < hulls::WALL_INNER_RADIUS,
                 "{name}: block outside the arena at step {t}: {p:?}"
             );
         }
@@ -157,26 +157,27 @@ fn robustness(name: &str, random_steps: usize, extreme_steps: usize) {
     }
 }
 
-// TriFinger: 10,000 steps per task (5,000 random, 5,000 extreme) to keep the suite quick.
+// TriFinger: 3,000 steps per task (1,500 random, 1,500 extreme, several episodes each) keep
+// the suite quick at the faithful physics (~2-5k env steps/s per core on a quiet machine).
 #[test]
 fn robust_reaching() {
-    robustness("trifinger/reaching", 10_000, 10_000);
+    robustness("trifinger/reaching", 1_500, 1_500);
 }
 #[test]
 fn robust_pushing() {
-    robustness("trifinger/pushing", 10_000, 10_000);
+    robustness("trifinger/pushing", 1_500, 1_500);
 }
 #[test]
 fn robust_picking() {
-    robustness("trifinger/picking", 10_000, 10_000);
+    robustness("trifinger/picking", 1_500, 1_500);
 }
 #[test]
 fn robust_pick_and_place() {
-    robustness("trifinger/pick_and_place", 10_000, 10_000);
+    robustness("trifinger/pick_and_place", 1_500, 1_500);
 }
 #[test]
 fn robust_stacking2() {
-    robustness("trifinger/stacking2", 10_000, 10_000);
+    robustness("trifinger/stacking2", 1_500, 1_500);
 }
 #[test]
 fn robust_point_maze_and_pendulum() {
@@ -188,10 +189,25 @@ fn close(a: &[f32], b: &[f32]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5)
 }
 
+fn raw(name: &str) -> Box<dyn Environment> {
+    moc_envs::link();
+    moc_api::registry::typed_config::<dyn EnvConfig>(
+        PluginKind::Env,
+        &serde_json::json!({ "type": name, "normalize_observations": false }),
+    )
+    .unwrap()
+    .build()
+    .unwrap()
+}
+
+fn error(env: &mut dyn Environment, task: TaskSpec) -> String {
+    env.reset(0, &task).unwrap_err().to_string()
+}
+
 #[test]
-fn reset_honours_task_spec_and_rejects_out_of_bounds() {
+fn reset_honours_task_spec_and_rejects_bad_tasks() {
     let h = BLOCK_HALF;
-    // Block tasks: block pose at obs[32..39], first goal pose at obs[49..56].
+    // Raw observations: block pose at obs[32..39], first goal pose at obs[49..56].
     for (name, init, goal) in [
         (
             "trifinger/pushing",
@@ -200,8 +216,8 @@ fn reset_honours_task_spec_and_rejects_out_of_bounds() {
         ),
         (
             "trifinger/picking",
-            vec![0.05, 1.0, h, 0.3],
-            vec![0.05, 1.0, 0.15, 0.3],
+            vec![0.05, 1.0, 0.1, 0.3],
+            vec![0.0, 0.0, 0.15, 0.3],
         ),
         (
             "trifinger/pick_and_place",
@@ -209,7 +225,7 @@ fn reset_honours_task_spec_and_rejects_out_of_bounds() {
             vec![0.11, 1.2, h, 0.5],
         ),
     ] {
-        let mut env = build(name);
+        let mut env = raw(name);
         let obs = env
             .reset(
                 0,
@@ -233,33 +249,62 @@ fn reset_honours_task_spec_and_rejects_out_of_bounds() {
             "{name}: goal {:?}",
             &obs[49..56]
         );
+        // Outside the declared bounds: an error naming the field, no clamp.
         let mut bad = goal.clone();
         bad[0] = 0.5;
-        let e = env
-            .reset(0, &TaskSpec::with_goal(bad))
-            .unwrap_err()
-            .to_string();
+        let e = error(env.as_mut(), TaskSpec::with_goal(bad));
         assert!(
             e.contains("task.goal[0]") && e.contains("0.5") && e.contains("outside the bounds"),
             "{name}: {e}"
         );
         let mut bad = init.clone();
         bad[2] = 0.5;
-        let e = env
-            .reset(0, &TaskSpec::with_initial_state(bad))
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("task.initial_state[2]"), "{name}: {e}");
+        assert!(
+            error(env.as_mut(), TaskSpec::with_initial_state(bad))
+                .contains("task.initial_state[2]")
+        );
     }
-    // Stacking2: two blocks and a tower.
-    let mut env = build("trifinger/stacking2");
+    // Picking's goal is above the centre (CausalWorld zeroes its radius and angle).
+    let e = error(
+        raw("trifinger/picking").as_mut(),
+        TaskSpec::with_goal(vec![0.05, 0.0, 0.1, 0.0]),
+    );
+    assert!(e.contains("task.goal[0]"), "{e}");
+    // Pick-and-place: on a side, and the goal on the other side of the wall.
+    let mut env = raw("trifinger/pick_and_place");
+    let on_wall = TaskSpec {
+        initial_state: Some(vec![0.1, 0.2, h, 0.0]),
+        goal: Some(vec![0.1, -1.5, h, 0.0]),
+    };
+    let e = error(env.as_mut(), on_wall);
+    assert!(
+        e.contains("task.initial_state[1]") && e.contains("pi/6"),
+        "{e}"
+    );
+    let same_side = TaskSpec {
+        initial_state: Some(vec![0.1, 1.5, h, 0.0]),
+        goal: Some(vec![0.1, 1.2, h, 0.0]),
+    };
+    let e = error(env.as_mut(), same_side);
+    assert!(
+        e.contains("task.goal[1]") && e.contains("other side"),
+        "{e}"
+    );
+    // Only the goal given: the block starts on the other side (CausalWorld's pairing).
+    let mut tf = TriFinger::new(Task::PickAndPlace, &TriFingerConfig::default()).unwrap();
+    tf.reset(0, &TaskSpec::with_goal(vec![0.1, -1.5, h, 0.0]))
+        .unwrap();
+    assert!(tf.block_pose(0).0.y > 0.05, "{:?}", tf.block_pose(0));
+    // Stacking2: two blocks and a tower; blocks 3 cm into each other are refused as CausalWorld
+    // refuses them.
+    let mut env = raw("trifinger/stacking2");
     let init = vec![0.06, 0.0, h, 0.0, 0.06, 3.0, h, 0.2];
     let obs = env
         .reset(
             0,
             &TaskSpec {
-                initial_state: Some(init.clone()),
-                goal: Some(vec![0.03, 1.0, 0.4]),
+                initial_state: Some(init),
+                goal: Some(vec![0.03, 1.0, 2.0 * h, 0.0]),
             },
         )
         .unwrap();
@@ -279,21 +324,18 @@ fn reset_honours_task_spec_and_rejects_out_of_bounds() {
         &obs[77..80],
         &from_cylindrical(0.03, 1.0, 3.0 * h).to_array()
     ));
-    let e = env
-        .reset(
-            0,
-            &TaskSpec::with_initial_state(vec![0.02, 0.0, h, 0.0, 0.02, 3.0, h, 0.0]),
-        )
-        .unwrap_err()
-        .to_string();
+    let e = error(
+        env.as_mut(),
+        TaskSpec::with_initial_state(vec![0.01, 0.0, h, 0.0, 0.01, 3.0, h, 0.0]),
+    );
     assert!(
-        e.contains("task.initial_state") && e.contains("overlap"),
+        e.contains("task.initial_state") && e.contains("block 0 and block 1"),
         "{e}"
     );
     // Reaching: joints at obs[1..10], goals at obs[28..37].
-    let mut env = build("trifinger/reaching");
+    let mut env = raw("trifinger/reaching");
     let q = vec![0.1, 0.8, -1.8, -0.2, 0.9, -2.0, 0.0, 0.7, -1.9];
-    let goal = vec![0.1, 0.5, 0.1, 0.05, 2.5, 0.08, 0.12, -1.5, 0.05];
+    let goal = vec![0.1, 0.5, 0.1, 0.05, 2.5, 0.08, 0.1, -1.5, 0.05];
     let obs = env
         .reset(
             0,
@@ -308,12 +350,19 @@ fn reset_honours_task_spec_and_rejects_out_of_bounds() {
         let g = from_cylindrical(goal[3 * i], goal[3 * i + 1], goal[3 * i + 2]);
         assert!(close(&obs[28 + 3 * i..31 + 3 * i], &g.to_array()));
     }
-    let e = env
-        .reset(0, &TaskSpec::with_initial_state(vec![2.0; 9]))
-        .unwrap_err()
-        .to_string();
+    let e = error(env.as_mut(), TaskSpec::with_initial_state(vec![2.0; 9]));
     assert!(
         e.contains("task.initial_state[0]") && e.contains("[-1.57, 1]"),
+        "{e}"
+    );
+    // Two fingertips sent to one point: refused (CausalWorld's 9.5 mm robot penetration rule).
+    let meet = moc_envs::rapier3d::math::Vector::new(0.05, 0.05, 0.1);
+    let mut q: Vec<f32> = (0..9).map(|k| robot::REST_POSE[k % 3]).collect();
+    q[0..3].copy_from_slice(&robot::inverse_kinematics(0, meet).expect("reachable"));
+    q[3..6].copy_from_slice(&robot::inverse_kinematics(1, meet).expect("reachable"));
+    let e = error(env.as_mut(), TaskSpec::with_initial_state(q));
+    assert!(
+        e.contains("task.initial_state") && e.contains("finger 0") && e.contains("finger 1"),
         "{e}"
     );
     // Point maze and pendulum.
@@ -328,10 +377,7 @@ fn reset_honours_task_spec_and_rejects_out_of_bounds() {
         )
         .unwrap();
     assert_eq!((&obs[0..2], &obs[4..6]), (&[2.5, 1.5][..], &[0.5, 2.5][..]));
-    let e = env
-        .reset(0, &TaskSpec::with_goal(vec![1.0, 1.5]))
-        .unwrap_err()
-        .to_string();
+    let e = error(env.as_mut(), TaskSpec::with_goal(vec![1.0, 1.5]));
     assert!(e.contains("task.goal") && e.contains("wall"), "{e}");
     let mut env = build("classic/pendulum");
     let obs = env
@@ -341,98 +387,113 @@ fn reset_honours_task_spec_and_rejects_out_of_bounds() {
     assert!(env.reset(0, &TaskSpec::with_goal(vec![0.0])).is_err());
 }
 
+/// The two named settings, as a manifest gives them: CausalWorld's defaults and the paper's.
 #[test]
-fn scripted_reaching_succeeds() {
-    let mut env = TriFinger::new(Task::Reaching, TriFingerConfig::default()).unwrap();
-    let mut wins = 0;
-    for trial in 0..10u64 {
-        let task = env.sample_task(&mut ChaCha8Rng::seed_from_u64(100 + trial));
-        env.reset(trial, &task).unwrap();
-        let goals: Vec<Vector> = env.goal_points().to_vec();
-        let mut q = [0.0f32; 9];
-        for i in 0..3 {
-            q[3 * i..3 * i + 3]
-                .copy_from_slice(&sim::inverse_kinematics(i, goals[i]).expect("goal reachable"));
-        }
-        let a = env.action_for(&q);
-        let mut frac = 0.0;
-        for _ in 0..50 {
-            frac = env.step(&a).unwrap().info.fractional_success;
-        }
-        wins += (frac > 0.9) as usize;
+fn causalworld_and_paper_settings() {
+    moc_envs::link();
+    let make = |v: serde_json::Value| {
+        moc_api::registry::typed_config::<dyn EnvConfig>(PluginKind::Env, &v)
+            .unwrap()
+            .build()
+            .unwrap()
+    };
+    let cw = make(serde_json::json!({ "type": "trifinger/pushing" }));
+    let paper = make(serde_json::json!({ "type": "trifinger/pushing", "setting": "paper" }));
+    assert_eq!(
+        (cw.spec().episode_length, paper.spec().episode_length),
+        (250, 833)
+    );
+    for (name, len) in [("trifinger/reaching", 416), ("trifinger/stacking2", 1666)] {
+        let env = make(serde_json::json!({ "type": name, "setting": "paper" }));
+        assert_eq!(env.spec().episode_length, len, "{name}");
     }
-    assert!(wins >= 9, "scripted reaching succeeded on {wins}/10 goals");
+    // CausalWorld's defaults keep the generator's default task; the paper's resample the goal
+    // every two episodes (stacking2 every episode).
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let a: Vec<TaskSpec> = (0..4).map(|_| cw.sample_task(&mut rng)).collect();
+    assert!(a.windows(2).all(|w| w[0] == w[1]));
+    let b: Vec<TaskSpec> = (0..4).map(|_| paper.sample_task(&mut rng)).collect();
+    assert!(b[0] == b[1] && b[1] != b[2] && b[2] == b[3], "{b:?}");
+    let stack = make(serde_json::json!({ "type": "trifinger/stacking2", "setting": "paper" }));
+    let c: Vec<TaskSpec> = (0..3).map(|_| stack.sample_task(&mut rng)).collect();
+    assert!(c[0] != c[1] && c[1] != c[2], "{c:?}");
+    // Every draw stays inside the declared spaces, and a config field overrides the setting.
+    for t in b.iter().chain(&c) {
+        let env = if t.goal.as_ref().unwrap().len() == 4
+            && t.initial_state.as_ref().unwrap().len() == 8
+        {
+            &stack
+        } else {
+            &paper
+        };
+        t.validate(env.spec()).unwrap();
+    }
+    let seven = make(
+        serde_json::json!({ "type": "trifinger/pushing", "setting": "paper", "skip_frame": 7 }),
+    );
+    assert_eq!(
+        seven.spec().episode_length,
+        (10.0f64 / (1.0 / 250.0 * 7.0)) as usize
+    );
+    let bad = moc_api::registry::typed_config::<dyn EnvConfig>(
+        PluginKind::Env,
+        &serde_json::json!({ "type": "trifinger/pushing", "setting": "papr" }),
+    );
+    assert!(bad.is_err());
+    let _ = Setting::Paper;
+}
+
+/// Success of the scripted controller on tasks from the env's own sampler (goals resampled
+/// every episode, CausalWorld's other defaults: skip_frame 10, normalised observations).
+fn scripted(task: Task, episodes: u64) -> Vec<scripted::Outcome> {
+    let config = TriFingerConfig {
+        goal_resample_every: Some(1),
+        ..TriFingerConfig::default()
+    };
+    let mut env = TriFinger::new(task, &config).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    (0..episodes)
+        .map(|k| {
+            let t = env.sample_task(&mut rng);
+            let out = scripted::run_episode(&mut env, k, &t).unwrap();
+            if std::env::var("SCRIPT_DEBUG").is_ok() {
+                eprintln!("{task:?} {k}: {out:?} task {t:?}");
+            }
+            out
+        })
+        .collect()
+}
+
+fn successes(outs: &[scripted::Outcome]) -> usize {
+    outs.iter().filter(|o| o.success).count()
 }
 
 #[test]
-fn scripted_push_moves_cube_halfway() {
-    let mut env = TriFinger::new(Task::Pushing, TriFingerConfig::default()).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let mut wins = 0;
-    let mut report = vec![];
-    for trial in 0..10u64 {
-        let (r0, th0) = (
-            rng.random_range(0.0..0.04f32),
-            rng.random_range(-3.1..3.1f32),
-        );
-        let p0 = from_cylindrical(r0, th0, BLOCK_HALF);
-        let ang = rng.random_range(-3.1..3.1f32);
-        let dir = Vector::new(ang.cos(), ang.sin(), 0.0);
-        let g = p0 + dir * 0.08;
-        let gc = [
-            (g.x * g.x + g.y * g.y).sqrt(),
-            g.y.atan2(g.x),
-            BLOCK_HALF,
-            0.0,
-        ];
-        let init = vec![r0, th0, BLOCK_HALF, 0.0];
-        env.reset(
-            trial,
-            &TaskSpec {
-                initial_state: Some(init),
-                goal: Some(gc.to_vec()),
-            },
-        )
-        .unwrap();
-        // The finger whose base lies most behind the block pushes; the others stay at rest.
-        let f = (0..3)
-            .max_by(|a, b| {
-                let da = -sim::finger_frame(*a).0.dot(dir);
-                let db = -sim::finger_frame(*b).0.dot(dir);
-                da.partial_cmp(&db).unwrap()
-            })
-            .unwrap();
-        let mut q: [f32; 9] = std::array::from_fn(|k| sim::REST_POSE[k % 3]);
-        let back = BLOCK_HALF + sim::TIP_RADIUS + 0.01;
-        for t in 0..200 {
-            let (p, _) = env.block_pose(0);
-            let behind = Vector::new(p.x, p.y, 0.03) - dir * back;
-            let target = if t < 15 {
-                behind + Vector::Z * 0.08
-            } else if t < 30 {
-                behind
-            } else {
-                // Push hard while the goal is ahead, ease off near it so the cube stops there.
-                behind + dir * ((g - p).dot(dir) + 0.01).clamp(0.0, 0.06)
-            };
-            if let Some(j) = sim::inverse_kinematics(f, target) {
-                q[3 * f..3 * f + 3].copy_from_slice(&j);
-            }
-            let a = env.action_for(&q);
-            env.step(&a).unwrap();
-            if std::env::var("PUSH_DEBUG").is_ok() && t % 20 == 0 {
-                eprintln!(
-                    "trial {trial} t {t} f {f} tip {:?} target {target:?} block {p:?}",
-                    env.fingertips()[f]
-                );
-            }
-        }
-        let d = env.block_pose(0).0.distance(g);
-        report.push(d);
-        wins += (d <= 0.04) as usize;
-    }
-    assert!(
-        wins >= 8,
-        "scripted push got half way in {wins}/10 trials; final distances {report:?}"
-    );
+fn scripted_picking() {
+    let outs = scripted(Task::Picking, 4);
+    assert!(successes(&outs) >= 3, "{outs:?}");
+}
+
+#[test]
+fn scripted_reaching() {
+    let outs = scripted(Task::Reaching, 6);
+    assert!(successes(&outs) >= 5, "{outs:?}");
+}
+
+#[test]
+fn scripted_pushing() {
+    let outs = scripted(Task::Pushing, 6);
+    assert!(successes(&outs) >= 4, "{outs:?}");
+}
+
+#[test]
+fn scripted_pick_and_place() {
+    let outs = scripted(Task::PickAndPlace, 8);
+    assert!(successes(&outs) >= 3, "{outs:?}");
+}
+
+#[test]
+fn scripted_stacking2() {
+    let outs = scripted(Task::Stacking2, 8);
+    assert!(successes(&outs) >= 2, "{outs:?}");
 }

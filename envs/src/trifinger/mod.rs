@@ -17,6 +17,7 @@
 pub mod hulls;
 pub mod obs;
 pub mod robot;
+pub mod scripted;
 pub mod sim;
 pub mod task;
 pub mod trace;

@@ -240,8 +240,10 @@ impl Sim {
                         .additional_mass_properties(mprops),
                 );
                 let c = colliders.insert_with_parent(
+                    // The body carries the URDF's mass properties; the hull adds none (and
+                    // skips computing a hull inertia at every reset).
                     ColliderBuilder::new(shapes[j].clone())
-                        .density(0.0)
+                        .mass_properties(MassProperties::new(Vector::ZERO, 0.0, Vector::ZERO))
                         .friction(FINGER_FRICTION)
                         .friction_combine_rule(multiply),
                     body,
