@@ -175,18 +175,33 @@ def part1_pd(exe, skip):
             "moving_mm": max(moving) * 1000}
 
 
-def random_state(rng, task, n_blocks):
-    q = REST + rng.uniform(-0.3, 0.3, 9)
+def goal_centres(task, goal):
+    if task == "reaching":
+        return []
+    r, th, z, _ = goal
+    zs = [z / 2, 1.5 * z] if task == "stacking2" else [z]
+    return [[r * math.cos(th), r * math.sin(th), zz] for zz in zs]
+
+
+def random_state(rng, task, n_blocks, near=None):
+    """A random robot and block state; with `near`, the blocks sit within 1 cm of those goal
+    centres (so the overlap term is exercised)."""
+    q = REST + rng.uniform(-0.2, 0.2, 9)
     v = rng.uniform(-2, 2, 9)
     blocks = []
     for k in range(n_blocks):
-        r, th = rng.uniform(0, 0.1), rng.uniform(-math.pi, math.pi)
+        if near:
+            p = list(np.array(near[k]) + rng.uniform(-0.01, 0.01, 3))
+            rot = rot_from(0.0, 0.0, rng.uniform(-0.2, 0.2))
+            blocks.append(p + rot + list(rng.uniform(-0.2, 0.2, 3)) + list(rng.uniform(-1, 1, 3)))
+            continue
+        r, th = rng.uniform(0, 0.07), rng.uniform(-math.pi, math.pi)
         if task == "pick_and_place":
             r, th = rng.uniform(0.07, 0.12), rng.choice([-1, 1]) * rng.uniform(0.6, 2.5)
         yaw = rng.uniform(-math.pi, math.pi)
         tilt = rng.uniform(-0.2, 0.2, 2)
         rot = rot_from(tilt[0], tilt[1], yaw)
-        p = [r * math.cos(th), r * math.sin(th), H + rng.uniform(0, 0.06) + 0.07 * k]
+        p = [r * math.cos(th), r * math.sin(th), H + rng.uniform(0, 0.02) + 0.07 * k]
         blocks.append(p + rot + list(rng.uniform(-0.2, 0.2, 3)) + list(rng.uniform(-1, 1, 3)))
     return list(q), list(v), blocks
 
@@ -237,7 +252,7 @@ def part2_3_obs_rewards(exe, task, n, rng):
     cw = causalworld(task, 10)
     moc = Moc(exe, task, {})
     n_blocks = {"reaching": 0, "stacking2": 2}.get(task, 1)
-    obs_err, term_err, rew_err, frac_err, skipped = 0.0, 0.0, 0.0, 0.0, 0
+    obs_err, term_err, rew_err, frac_err, skipped, compared = 0.0, 0.0, 0.0, 0.0, 0, 0
     worst = None
     specs = [default_task(task)] + [sampled_task(rng, task) for _ in range(3)]
     for spec in specs:
@@ -245,8 +260,9 @@ def part2_3_obs_rewards(exe, task, n, rng):
         e = np.abs(o_cw - np.array(a["obs"])).max()
         if e > obs_err:
             obs_err, worst = e, ("reset", int(np.abs(o_cw - np.array(a["obs"])).argmax()))
-        for _ in range(n):
-            (qa, va, ba), (qb, vb, bb) = [random_state(rng, task, n_blocks) for _ in range(2)]
+        for i in range(n):
+            near = goal_centres(task, spec["goal"]) if i % 2 else None
+            (qa, va, ba), (qb, vb, bb) = [random_state(rng, task, n_blocks, near) for _ in range(2)]
             # State A: both score it, which latches it as the previous state.
             teleport_cw(cw, qa, va, ba)
             cw_score(cw)
@@ -269,11 +285,11 @@ def part2_3_obs_rewards(exe, task, n, rng):
             scale = np.maximum(1e-3, np.abs(terms[keep]))
             term_err = max(term_err, float((np.abs(terms[keep] - ours[keep]) / scale).max()))
             frac_err = max(frac_err, abs(frac - m["fractional_success"]))
-            if task != "reaching":
-                rew_err = max(rew_err, abs(reward - m["reward"]) / max(1e-4, abs(reward)))
+            rew_err = max(rew_err, abs(reward - m["reward"]) / max(1e-4, abs(reward)))
+            compared += 1
     moc.close(); cw.close()
     return {"obs": obs_err, "worst_obs_index": worst, "terms_rel": term_err, "reward_rel": rew_err,
-            "fractional": frac_err, "skipped": skipped}
+            "fractional": frac_err, "compared": compared, "skipped": skipped}
 
 
 def part4_push(exe, skip):
@@ -341,13 +357,13 @@ def main():
     rng = np.random.default_rng(0)
     summary = {"pd": {str(s): part1_pd(args.moc, s) for s in (10, 3)}}
     print("\n2./3. observations and reward terms for the same states (skip_frame 10)")
-    print("task            max |obs diff|   worst index       max rel term err  max rel reward err  max |frac diff|  skipped")
+    print("task            max |obs diff|   worst index       max rel term err  max rel reward err  max |frac diff|  compared  skipped")
     summary["tasks"] = {}
     for task in TASKS:
         r = part2_3_obs_rewards(args.moc, task, args.samples, rng)
         summary["tasks"][task] = r
         print(f"{task:15s} {r['obs']:14.2e}   {str(r['worst_obs_index']):16s} {r['terms_rel']:16.2e}"
-              f"  {r['reward_rel']:18.2e}  {r['fractional']:15.2e}  {r['skipped']:7d}")
+              f"  {r['reward_rel']:18.2e}  {r['fractional']:15.2e}  {r['compared']:8d}  {r['skipped']:7d}")
     summary["push"] = {str(s): part4_push(args.moc, s) for s in (10, 3)}
     ok = all(p["settled_mm"] <= 5.0 for p in summary["pd"].values()) and \
         all(t["obs"] <= 1e-3 for t in summary["tasks"].values())
