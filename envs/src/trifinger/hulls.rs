@@ -2,6 +2,7 @@
 //! `assets/robot_properties_fingers/meshes/stl` (do not edit by hand).
 //! Convex hulls of the TriFinger edu link meshes in each link's URDF frame, reduced to the
 //! vertices that keep every full-hull vertex within 1.0 mm; and the stage wall.
+#![allow(clippy::excessive_precision, clippy::approx_constant)]
 
 /// `edu/upper_link.stl`: 46 of 294 hull vertices, 98.1% of the hull volume, max gap 0.96 mm.
 pub const UPPER_LINK_HULL: [[f32; 3]; 46] = [

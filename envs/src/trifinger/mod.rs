@@ -859,7 +859,7 @@ impl Environment for TriFinger {
             return default_task(self.task);
         }
         let mut s = self.schedule.lock().unwrap_or_else(|e| e.into_inner());
-        if s.held.is_none() || s.episodes % every == 0 {
+        if s.held.is_none() || s.episodes.is_multiple_of(every) {
             s.held = Some(draw_task(self.task, &mut ChaCha8Rng::seed_from_u64(seed)));
         }
         s.episodes += 1;

@@ -28,9 +28,17 @@ pub const LOWER_JOINT: [f32; 3] = [0.0, -0.03745, -0.16];
 pub const TIP: [f32; 3] = [0.0, -0.008, -0.16];
 
 /// URDF joint limits, enforced by the simulator (`limit lower/upper`).
-pub const URDF_JOINT_LOW: [f32; 3] = [-1.570_796_3, -1.570_796_3, -std::f32::consts::PI];
+pub const URDF_JOINT_LOW: [f32; 3] = [
+    -std::f32::consts::FRAC_PI_2,
+    -std::f32::consts::FRAC_PI_2,
+    -std::f32::consts::PI,
+];
 /// URDF upper joint limits.
-pub const URDF_JOINT_HIGH: [f32; 3] = [1.570_796_3, 1.570_796_3, std::f32::consts::PI];
+pub const URDF_JOINT_HIGH: [f32; 3] = [
+    std::f32::consts::FRAC_PI_2,
+    std::f32::consts::FRAC_PI_2,
+    std::f32::consts::PI,
+];
 /// Joint-position action and observation bounds (`TriFingerAction.joint_positions_lower_bounds`,
 /// action.py; the same in observations.py).
 pub const JOINT_LOW: [f32; 3] = [-1.57, -1.2, -3.0];

@@ -177,18 +177,29 @@ fn quarter_turn(from: f32, to: f32) -> f32 {
     if d > q / 2.0 { d - q } else { d }
 }
 
-/// Grasps block `k` pressing `press` m, carries its centre through `path` while turning it by
-/// `turn`, and lets go at the end of the path, the last leg taking `settle` s per metre.
-fn carry(
-    d: &mut Driver,
-    k: usize,
-    path: &[Vector],
+/// How a block is carried.
+struct Carry<'a> {
+    /// Grip (m pressed into the paired faces).
     press: f32,
+    /// Turn about z on the way.
     turn: f32,
-    avoid: &[Vector],
+    /// Faces not to touch (normals).
+    avoid: &'a [Vector],
+    /// A finger that stays out.
     skip: Option<usize>,
+    /// Seconds per metre of the last leg (down to the goal).
     settle: f32,
-) -> Result<()> {
+}
+
+/// Grasps block `k`, carries its centre through `path` and lets go at the end of the path.
+fn carry(d: &mut Driver, k: usize, path: &[Vector], how: Carry) -> Result<()> {
+    let Carry {
+        press,
+        turn,
+        avoid,
+        skip,
+        settle,
+    } = how;
     let (p, yaw) = d.block(k);
     let roles = assign(p, yaw, avoid, skip);
     d.go(0.8, raised(tips_of(p, &roles, -OPEN_GAP)))?;
@@ -272,8 +283,14 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
             let (p, yaw) = d.block(0);
             let g = goals[0];
             let path = [lift(p, BLOCK_HALF + 0.01), lift(g, BLOCK_HALF + 0.01), g];
-            let turn = quarter_turn(yaw, goal_yaw);
-            carry(&mut d, 0, &path, SLIDE_PRESS, turn, &[], None, 6.0)?;
+            let how = Carry {
+                press: SLIDE_PRESS,
+                turn: quarter_turn(yaw, goal_yaw),
+                avoid: &[],
+                skip: None,
+                settle: 6.0,
+            };
+            carry(&mut d, 0, &path, how)?;
         }
         Task::Picking => {
             let (p, yaw) = d.block(0);
@@ -299,8 +316,14 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
                 (vec![away], None)
             };
             // Slowly down to the goal: the two sides of a pinch lag differently and twist it.
-            let turn = quarter_turn(yaw, goal_yaw);
-            carry(&mut d, 0, &path, LIFT_PRESS, turn, &avoid, skip, 15.0)?;
+            let how = Carry {
+                press: LIFT_PRESS,
+                turn: quarter_turn(yaw, goal_yaw),
+                avoid: &avoid,
+                skip,
+                settle: 15.0,
+            };
+            carry(&mut d, 0, &path, how)?;
         }
         // Block 1 onto the lower goal, block 2 onto it; no finger between the two blocks.
         Task::Stacking2 => {
@@ -317,8 +340,14 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
                 let (p, yaw) = d.block(k);
                 let path = [lift(p, CARRY_HEIGHT), lift(g, CARRY_HEIGHT), g];
                 let avoid = toward(&d, k);
-                let turn = quarter_turn(yaw, goal_yaw);
-                carry(&mut d, k, &path, LIFT_PRESS, turn, &avoid, None, settle)?;
+                let how = Carry {
+                    press: LIFT_PRESS,
+                    turn: quarter_turn(yaw, goal_yaw),
+                    avoid: &avoid,
+                    skip: None,
+                    settle,
+                };
+                carry(&mut d, k, &path, how)?;
             }
         }
     }

@@ -348,11 +348,11 @@ impl Sim {
             mb.forward_kinematics(&self.bodies, true);
             mb.update_rigid_bodies(&mut self.bodies, true);
             // Link velocities from the body Jacobians (rapier reads them in the next step).
-            for j in 0..3 {
-                let jac = mb.body_jacobian(ids[j]);
+            for (id, link) in ids.iter().zip(self.links[i]) {
+                let jac = mb.body_jacobian(*id);
                 let twist: [f32; 6] =
                     std::array::from_fn(|r| (0..ndofs).map(|c| jac[(r, c)] * vel[c]).sum());
-                let rb = &mut self.bodies[self.links[i][j]];
+                let rb = &mut self.bodies[link];
                 rb.set_linvel(Vector::new(twist[0], twist[1], twist[2]), false);
                 rb.set_angvel(Vector::new(twist[3], twist[4], twist[5]), false);
             }
