@@ -1028,6 +1028,55 @@ mod tests {
         assert!(defaults.iter().all(|t| *t == default_task(Task::Pushing)));
     }
 
+    #[test]
+    fn reward_is_weighted_terms_plus_weighted_overlap_times_dt() {
+        let h = BLOCK_HALF;
+        let config = TriFingerConfig {
+            dense_reward_weights: Some(vec![1.0, 2.0, 3.0]),
+            fractional_reward_weight: Some(5.0),
+            ..TriFingerConfig::default()
+        };
+        let mut env = TriFinger::new(Task::Pushing, &config).unwrap();
+        let task = TaskSpec {
+            initial_state: Some(vec![0.05, 0.0, h, 0.0]),
+            goal: Some(vec![0.02, 0.0, h, 0.0]),
+        };
+        env.reset(0, &task).unwrap();
+        let rest: [f32; 9] = std::array::from_fn(|k| robot::REST_POSE[k % 3]);
+        let block = (
+            Vector::new(0.03, 0.0, h),
+            Rotation::IDENTITY,
+            Vector::ZERO,
+            Vector::ZERO,
+        );
+        let s = env.teleport(&rest, &[0.0; 9], &[block]).unwrap();
+        let t = env.last_terms().to_vec();
+        // The block moved 2 cm toward the goal; it covers (6.5 - 1) / 6.5 of it.
+        assert!((t[1] - 0.02).abs() < 1e-5, "{t:?}");
+        let overlap = (0.065 - 0.01) / 0.065;
+        assert!((s.info.fractional_success - overlap).abs() < 1e-5);
+        let want = (t[0] + 2.0 * t[1] + 3.0 * t[2] + 5.0 * overlap) * 0.04;
+        assert!((s.reward - want).abs() < 1e-6, "{} vs {want}", s.reward);
+        assert!(!s.info.success);
+        // Sparse: 1 x dt on success, else 0.
+        let sparse = TriFingerConfig {
+            sparse_reward: Some(true),
+            ..TriFingerConfig::default()
+        };
+        let mut env = TriFinger::new(Task::Pushing, &sparse).unwrap();
+        env.reset(0, &task).unwrap();
+        let on = (
+            Vector::new(0.02, 0.0, h),
+            Rotation::IDENTITY,
+            Vector::ZERO,
+            Vector::ZERO,
+        );
+        let s = env.teleport(&rest, &[0.0; 9], &[on]).unwrap();
+        assert!(s.info.success && (s.reward - 0.04).abs() < 1e-7, "{s:?}");
+        let s = env.teleport(&rest, &[0.0; 9], &[block]).unwrap();
+        assert_eq!(s.reward, 0.0);
+    }
+
     fn env_default_samples(task: Task) -> Vec<TaskSpec> {
         let env = env(task);
         let mut rng = ChaCha8Rng::seed_from_u64(2);

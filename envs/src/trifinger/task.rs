@@ -602,10 +602,12 @@ mod tests {
         assert!(close(r[1], -0.10));
         assert!(close(r[2], 0.01 - 0.02), "{r:?}");
         assert!(close(r[3], -0.02));
-        assert!(close(
-            r[5],
-            -frobenius(&now.tips, Vector::new(0.0, 0.02, 0.05))
-        ));
+        // Tips-to-block Frobenius norms: sqrt(0.00696875) before, sqrt(0.0391) after.
+        assert!(
+            close(r[4], 0.00696875f32.sqrt() - 0.0391f32.sqrt()),
+            "{r:?}"
+        );
+        assert!(close(r[5], -0.0391f32.sqrt()), "{r:?}");
         // Outside distances: finger 0 is 0.18 away in y (beyond 0.065), others inside.
         assert!(close(r[6], -0.0), "{r:?}");
         assert!(close(r[7], -2.0), "{r:?}");
@@ -626,8 +628,15 @@ mod tests {
         let prev = state([[0.0; 3]; 3], &[[0.0, -0.09, BLOCK_HALF]]);
         let mut now = state([[0.0; 3]; 3], &[[0.0, -0.05, 0.1]]);
         now.joint_velocities[0] = 2.0;
+        now.blocks[0].1 = Rotation::from_rotation_z(0.4);
         let mut memory = Memory::at_reset(&prev);
         let r = dense_terms(Task::PickAndPlace, &memory, &now, &[g]);
+        // Three tips at the origin: 3 x (0.09^2 + h^2) before, 3 x (0.05^2 + 0.1^2) after.
+        assert!(
+            close(r[0], 0.02746875f32.sqrt() - 0.0375f32.sqrt()),
+            "{r:?}"
+        );
+        assert!((r[3] + 0.4).abs() < 1e-5, "{r:?}");
         assert!(close(r[1], 0.18 - 0.14), "{r:?}");
         // Wrong side of the wall: the target height is 0.15.
         assert!(close(r[2], (0.15 - BLOCK_HALF) - 0.05), "{r:?}");
@@ -664,6 +673,10 @@ mod tests {
             &[[0.01, 0.0, BLOCK_HALF], [0.0, 0.1, BLOCK_HALF]],
         );
         let r = dense_terms(Task::Stacking2, &Memory::at_reset(&prev), &now, &goals);
+        assert!(
+            close(r[0], 0.01366875f32.sqrt() - 0.01396875f32.sqrt()),
+            "{r:?}"
+        );
         assert!(close(r[1], 0.05 - 0.04), "{r:?}");
         assert_eq!((r[2], r[3]), (0.0, 0.0));
         // Lower block placed (within 2 cm): the second block's terms.
@@ -677,6 +690,8 @@ mod tests {
         );
         let r = dense_terms(Task::Stacking2, &Memory::at_reset(&prev), &now, &goals);
         assert_eq!(r[1], 0.0);
+        // Now toward block 2: 3 x 0.04^2 before, 3 x 0.02^2 after.
+        assert!(close(r[0], 0.0048f32.sqrt() - 0.0012f32.sqrt()), "{r:?}");
         assert!(
             close(r[2], (3.0 * BLOCK_HALF - 0.06) - (3.0 * BLOCK_HALF - 0.08)),
             "{r:?}"
