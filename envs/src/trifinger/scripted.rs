@@ -336,7 +336,7 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
                     vec![]
                 }
             };
-            for (k, g, settle) in [(0, goals[0], 6.0), (1, goals[1] + Vector::Z * 0.005, 6.0)] {
+            for (k, g) in [(0, goals[0]), (1, goals[1] + Vector::Z * 0.005)] {
                 let (p, yaw) = d.block(k);
                 let path = [lift(p, CARRY_HEIGHT), lift(g, CARRY_HEIGHT), g];
                 let avoid = toward(&d, k);
@@ -345,7 +345,7 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
                     turn: quarter_turn(yaw, goal_yaw),
                     avoid: &avoid,
                     skip: None,
-                    settle,
+                    settle: 6.0,
                 };
                 carry(&mut d, k, &path, how)?;
             }
