@@ -1,6 +1,6 @@
 """Peer test: moc's trifinger/* against CausalWorld 1.2 (PyBullet), not in CI (needs the venv).
 
-Drives CausalWorld and `moc env trace` side by side and measures:
+Drives CausalWorld and `moc env drive` side by side and measures:
   1. kinematics + PD: the same joint-position targets from the same start; fingertip distance
      after each target has settled (budget 5 mm), and the largest distance during the moves;
   2. observations for the same state: after reset (the default task and sampled tasks) and
@@ -35,10 +35,10 @@ SKIP_TERMS = {"reaching": {2}}
 
 
 class Moc:
-    """`moc env trace` as a subprocess."""
+    """`moc env drive` as a subprocess."""
 
     def __init__(self, exe, task, config):
-        self.p = subprocess.Popen([exe, "env", "trace", f"trifinger/{task}", "--config", json.dumps(config)],
+        self.p = subprocess.Popen([exe, "env", "drive", f"trifinger/{task}", "--config", json.dumps(config)],
                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
     def ask(self, command):
@@ -46,7 +46,7 @@ class Moc:
         self.p.stdin.flush()
         line = self.p.stdout.readline()
         if not line:
-            raise RuntimeError(f"moc env trace ended at {command}")
+            raise RuntimeError(f"moc env drive ended at {command}")
         return json.loads(line)
 
     def close(self):

@@ -14,13 +14,13 @@
 //! goal is the tower's `[r, theta, z, yaw]` with `z` its centre; reaching's goal is
 //! `[r, theta, z]` per fingertip and its start the nine joint positions.
 
+pub mod drive;
 pub mod hulls;
 pub mod obs;
 pub mod robot;
 pub mod scripted;
 pub mod sim;
 pub mod task;
-pub mod trace;
 
 use moc_api::env::{Layout, SnapshotRole};
 use moc_api::rand::{Rng, RngCore, SeedableRng};

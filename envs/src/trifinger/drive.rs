@@ -1,4 +1,4 @@
-//! A line protocol to drive a TriFinger env from another process (the CausalWorld peer
+//! `moc env drive`: a line protocol to drive a TriFinger env from another process (the CausalWorld peer
 //! comparison in `benches/peers/`): one JSON command per input line, one JSON answer per line.
 //!
 //! Commands:
@@ -97,12 +97,12 @@ pub fn run(name: &str, config: &Value, input: impl BufRead, mut output: impl Wri
         .map_err(|e| MocError::invalid(format!("env `{name}` config: {e}")))?;
     let mut env = TriFinger::new(task, &config)?;
     for (n, line) in input.lines().enumerate() {
-        let line = line.map_err(|e| MocError::invalid(format!("trace input: {e}")))?;
+        let line = line.map_err(|e| MocError::invalid(format!("drive input: {e}")))?;
         if line.trim().is_empty() {
             continue;
         }
         let command: Command = serde_json::from_str(&line)
-            .map_err(|e| MocError::invalid(format!("trace input line {}: {e}", n + 1)))?;
+            .map_err(|e| MocError::invalid(format!("drive input line {}: {e}", n + 1)))?;
         let answer = match answer(&mut env, command) {
             Ok(a) => a,
             // A command the env refuses (an infeasible teleport, a bad task) is answered, not
@@ -111,7 +111,7 @@ pub fn run(name: &str, config: &Value, input: impl BufRead, mut output: impl Wri
         };
         writeln!(output, "{answer}")
             .and_then(|_| output.flush())
-            .map_err(|e| MocError::invalid(format!("trace output: {e}")))?;
+            .map_err(|e| MocError::invalid(format!("drive output: {e}")))?;
     }
     Ok(())
 }
