@@ -581,7 +581,11 @@ impl TriFinger {
         }
         if self.task == Task::PickAndPlace {
             w.type_id(obs::TYPE_OBSTACLE);
-            w.size(task::OBSTACLE_HALF.map(|x| 2.0 * x));
+            w.constant(
+                &task::OBSTACLE_HALF.map(|x| 2.0 * x),
+                &[obs::SIZE[0]; 3],
+                &[obs::SIZE[1]; 3],
+            );
             w.position([0.0, 0.0, task::OBSTACLE_HALF[2]]);
             w.orientation([0.0, 0.0, 0.0, 1.0]);
         }

@@ -28,6 +28,10 @@ pub const TYPE_OBSTACLE: f32 = 10.0;
 /// Type id of a goal cube (`SCuboid._define_type_id`).
 pub const TYPE_GOAL: f32 = 20.0;
 
+/// Range of CausalWorld's type ids: `Cuboid` 1, `MeshObject` 2, `StaticCuboid` 10, `SCuboid`
+/// 20, `SSphere` 21, `SMeshObject` 23 (objects.py, silhouette.py).
+pub const TYPE_IDS: [f32; 2] = [1.0, 23.0];
+
 /// Writes observation fields and records each dimension's declared bounds.
 pub struct ObsWriter {
     normalize: bool,
@@ -67,15 +71,32 @@ impl ObsWriter {
         }
     }
 
+    /// A field that never changes, normalised like [`ObsWriter::field`], its declared bounds
+    /// widened to contain it: CausalWorld normalises pick_and_place's 0.5 m obstacle over the
+    /// size bounds `[0.03, 0.1]` (12.43 after normalisation) and declares `[-1, 1]`, which its
+    /// own first observation violates (Gymnasium's checker refuses that).
+    pub fn constant(&mut self, x: &[f32], lo: &[f32], hi: &[f32]) {
+        let start = self.values.len();
+        self.field(x, lo, hi);
+        for k in start..self.values.len() {
+            self.low[k] = self.low[k].min(self.values[k]);
+            self.high[k] = self.high[k].max(self.values[k]);
+        }
+    }
+
     /// A field whose dimensions share the bounds `[lo, hi]`.
     pub fn uniform(&mut self, x: &[f32], lo: f32, hi: f32) {
         let n = x.len();
         self.field(x, &vec![lo; n], &vec![hi; n]);
     }
 
-    /// A `*_type` field (never normalised).
+    /// A `*_type` field, never normalised. CausalWorld declares it `[id, id]`; we declare the
+    /// range of its type ids, [`TYPE_IDS`], because Gymnasium's checker refuses a box with equal
+    /// bounds (the Python bindings run it).
     pub fn type_id(&mut self, id: f32) {
-        self.field(&[id], &[id], &[id]);
+        self.values.push(id);
+        self.low.push(TYPE_IDS[0]);
+        self.high.push(TYPE_IDS[1]);
     }
 
     /// A `*_cartesian_position` or `end_effector_positions` field.
@@ -110,8 +131,14 @@ mod tests {
         for (a, b) in w.values.iter().zip(want) {
             assert!((a - b).abs() < 1e-6, "{:?}", w.values);
         }
-        assert_eq!((w.low[0], w.high[0]), (20.0, 20.0));
+        assert_eq!(w.values[0], 20.0);
+        assert_eq!((w.low[0], w.high[0]), (1.0, 23.0));
         assert_eq!((w.low[1], w.high[1]), (-1.0, 1.0));
+        // A constant outside its bounds keeps CausalWorld's value and widens the declaration.
+        let mut c = ObsWriter::new(true, 1);
+        c.constant(&[0.5], &[SIZE[0]], &[SIZE[1]]);
+        assert!((c.values[0] - 12.428_572).abs() < 1e-4, "{:?}", c.values);
+        assert_eq!((c.low[0], c.high[0]), (-1.0, c.values[0]));
         let mut raw = ObsWriter::new(false, 3);
         raw.position([0.0, 0.08, 0.0325]);
         assert_eq!(raw.values, vec![0.0, 0.08, 0.0325]);
