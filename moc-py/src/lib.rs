@@ -776,7 +776,7 @@ fn load_plugin(path: PathBuf) -> PyResult<String> {
 /// Runs a manifest (`None`: the built-in quickstart) exactly as `moc run`, with the GIL
 /// released; returns `(out, report or None, done, skipped, failed)`.
 #[pyfunction]
-#[pyo3(signature = (manifest=None, out=None, jobs=None, shard=None, no_report=false))]
+#[pyo3(signature = (manifest=None, out=None, jobs=None, shard=None, resume=false, no_report=false))]
 #[allow(clippy::type_complexity)]
 fn run(
     py: Python<'_>,
@@ -784,6 +784,7 @@ fn run(
     out: Option<PathBuf>,
     jobs: Option<usize>,
     shard: Option<(usize, usize)>,
+    resume: bool,
     no_report: bool,
 ) -> PyResult<(String, Option<String>, usize, usize, Vec<(String, String)>)> {
     guarded("moc.run", || {
@@ -792,6 +793,7 @@ fn run(
             out,
             jobs,
             shard,
+            resume,
             no_report,
         };
         let r = py

@@ -230,7 +230,9 @@ pub fn submit(opts: &SubmitOptions) -> anyhow::Result<SubmitOutcome> {
     let submissions = read_submissions(&out)?;
     let states: Vec<Option<String>> = runs
         .iter()
-        .map(|r| runner::read_status(&out.join("runs").join(&r.id)).map(|s| s.state))
+        .map(|r| {
+            runner::read_status(&out.join("runs").join(&r.id)).map(|s| s.state.as_str().to_string())
+        })
         .collect();
     let done = states
         .iter()
