@@ -408,13 +408,16 @@ fn causalworld_and_paper_settings() {
         assert_eq!(env.spec().episode_length, len, "{name}");
     }
     // CausalWorld's defaults keep the generator's default task; the paper's resample the goal
-    // every two episodes (stacking2 every episode).
+    // every two episodes (stacking2 every episode): the env draws afresh and declares the
+    // period, which the trainer holds (tests/trainer.rs).
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let a: Vec<TaskSpec> = (0..4).map(|_| cw.sample_task(&mut rng)).collect();
     assert!(a.windows(2).all(|w| w[0] == w[1]));
     let b: Vec<TaskSpec> = (0..4).map(|_| paper.sample_task(&mut rng)).collect();
-    assert!(b[0] == b[1] && b[1] != b[2] && b[2] == b[3], "{b:?}");
+    assert!(b.windows(2).all(|w| w[0] != w[1]), "{b:?}");
+    assert_eq!(paper.spec().task_resample_every, 2);
     let stack = make(serde_json::json!({ "type": "trifinger/stacking2", "setting": "paper" }));
+    assert_eq!(stack.spec().task_resample_every, 1);
     let c: Vec<TaskSpec> = (0..3).map(|_| stack.sample_task(&mut rng)).collect();
     assert!(c[0] != c[1] && c[1] != c[2], "{c:?}");
     // Every draw stays inside the declared spaces, and a config field overrides the setting.

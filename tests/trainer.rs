@@ -383,3 +383,76 @@ fn a_resume_refuses_an_env_that_is_not_deterministic() {
     )
     .unwrap();
 }
+
+/// The tasks of every finished episode, per env copy.
+#[derive(Default)]
+struct Tasks {
+    per_copy: Vec<Vec<TaskSpec>>,
+    checkpoints: Vec<Checkpoint>,
+}
+
+impl TrainObserver for Tasks {
+    fn on_episode(
+        &mut self,
+        e: usize,
+        plan: &EpisodePlan,
+        _: &moc_api::EpisodeOutcome,
+        _: &StateSnapshot,
+    ) {
+        if self.per_copy.len() <= e {
+            self.per_copy.resize(e + 1, vec![]);
+        }
+        self.per_copy[e].push(plan.task.clone());
+    }
+    fn on_checkpoint(&mut self, checkpoint: &Checkpoint) -> TrainResult<()> {
+        let s = serde_json::to_string(checkpoint)?;
+        self.checkpoints.push(serde_json::from_str(&s)?);
+        Ok(())
+    }
+    fn show_progress(&self) -> bool {
+        false
+    }
+}
+
+#[test]
+fn the_target_task_is_held_for_the_envs_resample_period_also_across_a_resume() {
+    // CausalWorld keeps its goal across resets (the paper resampled every 2 episodes): the
+    // env declares the period and the trainer holds each copy's target task that long.
+    let spec = RunSpec {
+        env: json!({ "type": "testkit/fake-env", "episode_length": 10, "task_resample_every": 3 }),
+        budget: 1200,
+        checkpoint_every: 400,
+        ..fake_spec(json!(null), json!({ "type": "testkit/fake-agent" }))
+    };
+    let mut full = Tasks::default();
+    train(&spec, None, &mut full).unwrap();
+    for tasks in &full.per_copy {
+        assert!(tasks.len() >= 9, "{} episodes", tasks.len());
+        for (k, group) in tasks.chunks(3).enumerate() {
+            assert!(
+                group.iter().all(|t| *t == group[0]),
+                "group {k} shares a task"
+            );
+        }
+        assert!(
+            tasks
+                .chunks(3)
+                .collect::<Vec<_>>()
+                .windows(2)
+                .all(|w| w[0][0] != w[1][0]),
+            "a new task after every 3 episodes"
+        );
+    }
+    // Resumed mid-period: the remaining episodes get exactly the uninterrupted run's tasks.
+    let ck = full.checkpoints[0].clone();
+    assert!(
+        ck.targets.iter().flatten().any(|t| t.episodes % 3 != 0),
+        "mid-period"
+    );
+    let mut resumed = Tasks::default();
+    train(&spec, Some(ck), &mut resumed).unwrap();
+    for (e, tail) in resumed.per_copy.iter().enumerate() {
+        let all = &full.per_copy[e];
+        assert_eq!(&all[all.len() - tail.len()..], &tail[..], "copy {e}");
+    }
+}

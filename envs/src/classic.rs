@@ -75,6 +75,7 @@ impl Pendulum {
             goal: None,
             initial_state: Some(BoxSpace::new(vec![-PI as f32, -1.0], vec![PI as f32, 1.0])?),
             episode_length: config.episode_length,
+            task_resample_every: 1,
             layout: None,
         };
         Ok(Self {

@@ -126,6 +126,7 @@ impl PointMaze {
             goal: Some(BoxSpace::uniform(2, 0.0, SIZE)),
             initial_state: Some(BoxSpace::uniform(2, 0.0, SIZE)),
             episode_length: config.episode_length,
+            task_resample_every: 1,
             layout: Some(Layout {
                 x_range: [0.0, SIZE],
                 y_range: [0.0, SIZE],

@@ -337,6 +337,7 @@ mod tests {
                 goal: None,
                 initial_state: None,
                 episode_length: 1,
+                task_resample_every: 1,
                 layout: None,
             },
             n_envs: 1,

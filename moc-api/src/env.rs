@@ -21,8 +21,18 @@ pub struct EnvSpec {
     pub initial_state: Option<BoxSpace>,
     /// Steps after which an episode is truncated.
     pub episode_length: usize,
+    /// How many consecutive episodes of one env copy share a task of the env's own
+    /// distribution before a new one is drawn (CausalWorld keeps its goal across resets until
+    /// it is resampled; the MOC paper resampled every 2 episodes). The trainer holds each
+    /// copy's target task this long; `sample_task` itself always draws afresh. At least 1.
+    #[serde(default = "one")]
+    pub task_resample_every: usize,
     /// Top-down layout for pictures (arena extent and walls), if the env has one.
     pub layout: Option<Layout>,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl EnvSpec {

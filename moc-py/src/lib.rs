@@ -668,6 +668,7 @@ impl TeacherCore {
                 goal: Some(task_box.clone()),
                 initial_state: Some(task_box),
                 episode_length: 0,
+                task_resample_every: 1,
                 layout: None,
             };
             let feasible_task = task_spec(feasible_goal, feasible_initial_state);

@@ -34,7 +34,6 @@ use rapier3d::prelude::{Rotation, Vector};
 use serde::{Deserialize, Serialize};
 use sim::{BlockInit, Sim, SimParams};
 use std::f32::consts::PI;
-use std::sync::Mutex;
 pub use task::{BLOCK_HALF, GoalShape, Task, from_cylindrical};
 
 /// Which defaults the unset fields of a [`TriFingerConfig`] take.
@@ -387,13 +386,6 @@ pub fn draw_task(task: Task, rng: &mut impl Rng) -> TaskSpec {
     t
 }
 
-/// Episodes counted by `sample_task` and the task it holds between resamples.
-#[derive(Debug, Default)]
-struct Schedule {
-    episodes: u64,
-    held: Option<TaskSpec>,
-}
-
 /// A TriFinger environment.
 pub struct TriFinger {
     task: Task,
@@ -405,7 +397,6 @@ pub struct TriFinger {
     goals: Vec<GoalShape>,
     memory: task::Memory,
     last_terms: Vec<f32>,
-    schedule: Mutex<Schedule>,
 }
 
 impl TriFinger {
@@ -426,6 +417,7 @@ impl TriFinger {
                 goal: Some(goal),
                 initial_state: Some(initial_state),
                 episode_length: settings.episode_length,
+                task_resample_every: settings.goal_resample_every.max(1),
                 layout: Some(Layout {
                     x_range: [-0.25, 0.25],
                     y_range: [-0.25, 0.25],
@@ -444,7 +436,6 @@ impl TriFinger {
             goals: vec![],
             memory: task::Memory::default(),
             last_terms: vec![],
-            schedule: Mutex::new(Schedule::default()),
         };
         env.reset(0, &default_task(task))?;
         let w = env.observe();
@@ -853,21 +844,17 @@ impl Environment for TriFinger {
         Ok(self.score())
     }
 
-    /// CausalWorld's goal actor on the configured schedule: a fresh `space_a` task every
-    /// `goal_resample_every` calls (the first call included), the held task in between; with
-    /// 0, the task generator's default task. One draw is taken from `rng` per call.
+    /// CausalWorld's goal actor: a fresh `space_a` task, or with `goal_resample_every = 0` the
+    /// task generator's default task. One draw is taken from `rng` per call. The schedule
+    /// (a task held for `goal_resample_every` episodes) is the trainer's, declared in
+    /// `EnvSpec::task_resample_every`, so this stays a pure function of `rng` and a resumed
+    /// run holds the same task as the uninterrupted one.
     fn sample_task(&self, rng: &mut dyn RngCore) -> TaskSpec {
         let seed = rng.next_u64();
-        let every = self.settings.goal_resample_every as u64;
-        if every == 0 {
+        if self.settings.goal_resample_every == 0 {
             return default_task(self.task);
         }
-        let mut s = self.schedule.lock().unwrap_or_else(|e| e.into_inner());
-        if s.held.is_none() || s.episodes.is_multiple_of(every) {
-            s.held = Some(draw_task(self.task, &mut ChaCha8Rng::seed_from_u64(seed)));
-        }
-        s.episodes += 1;
-        s.held.clone().expect("held task")
+        draw_task(self.task, &mut ChaCha8Rng::seed_from_u64(seed))
     }
 
     fn snapshot(&self) -> StateSnapshot {
@@ -1010,18 +997,19 @@ mod tests {
     }
 
     #[test]
-    fn schedule_holds_the_task_between_resamples() {
+    fn paper_setting_declares_its_schedule_and_samples_fresh_goals() {
         let paper = TriFingerConfig {
             setting: Setting::Paper,
             ..TriFingerConfig::default()
         };
         let env = TriFinger::new(Task::Pushing, &paper).unwrap();
+        assert_eq!(env.spec().task_resample_every, 2);
+        let stacking = TriFinger::new(Task::Stacking2, &paper).unwrap();
+        assert_eq!(stacking.spec().task_resample_every, 1);
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let tasks: Vec<TaskSpec> = (0..6).map(|_| env.sample_task(&mut rng)).collect();
-        assert_eq!(tasks[0], tasks[1]);
-        assert_ne!(tasks[1], tasks[2]);
-        assert_eq!(tasks[2], tasks[3]);
-        assert_ne!(tasks[3], tasks[4]);
+        // Every call draws afresh (the trainer holds a task for two episodes).
+        assert!(tasks.windows(2).all(|w| w[0] != w[1]));
         // The start stays CausalWorld's default; only the goal moves.
         assert!(
             tasks

@@ -35,6 +35,8 @@ pub struct FakeEnvConfig {
     pub success_radius: f32,
     /// Panic on the `n`-th step (for failure-handling tests); 0 never.
     pub panic_at_step: u64,
+    /// Declared [`EnvSpec::task_resample_every`] (episodes sharing a target task).
+    pub task_resample_every: usize,
 }
 
 impl Default for FakeEnvConfig {
@@ -44,6 +46,7 @@ impl Default for FakeEnvConfig {
             episode_length: 20,
             success_radius: 0.1,
             panic_at_step: 0,
+            task_resample_every: 1,
         }
     }
 }
@@ -90,6 +93,7 @@ impl FakeEnv {
             goal: Some(BoxSpace::uniform(d, -1.0, 1.0)),
             initial_state: Some(BoxSpace::uniform(d, -1.0, 1.0)),
             episode_length: config.episode_length,
+            task_resample_every: config.task_resample_every.max(1),
             layout: Some(crate::env::Layout {
                 x_range: [-1.0, 1.0],
                 y_range: [-1.0, 1.0],

@@ -72,6 +72,7 @@ fn env_with(name: &str, goal: BoxSpace, start: BoxSpace) -> EnvSpec {
         goal: Some(goal),
         initial_state: Some(start),
         episode_length: 10,
+        task_resample_every: 1,
         layout: None,
     }
 }

@@ -13,7 +13,7 @@ use moc_api::{EpisodePlan, Info};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::rollout::Slot;
+use super::rollout::{HeldTarget, Slot};
 use super::{EpisodeRecord, EvalRow, Trainer, first_non_finite};
 
 /// Resumable state of a run.
@@ -38,6 +38,9 @@ pub struct Checkpoint {
     pub task_rng: ChaCha8Rng,
     /// The running episode of every env copy, in copy order.
     pub running: Vec<EpisodeTrace>,
+    /// Every env copy's held target task and the episodes it served, in copy order.
+    #[serde(with = "exact_targets")]
+    pub targets: Vec<Option<HeldTarget>>,
     /// The last 20 training episodes (floats stored as bits: exact through JSON).
     #[serde(with = "exact_records")]
     pub recent: Vec<EpisodeRecord>,
@@ -80,6 +83,7 @@ impl Trainer<'_> {
                 .context("checkpoint: curriculum state")?,
             rng: self.rng.clone(),
             task_rng: self.task_rng.clone(),
+            targets: self.targets.clone(),
             running: self
                 .slots
                 .iter()
@@ -113,6 +117,13 @@ impl Trainer<'_> {
             .context("resume: curriculum state")?;
         self.rng = ck.rng;
         self.task_rng = ck.task_rng;
+        if ck.targets.len() != n {
+            anyhow::bail!(
+                "resume: the checkpoint has {} held target tasks, the run has {n} env copies",
+                ck.targets.len()
+            );
+        }
+        self.targets = ck.targets;
         self.env_steps = ck.env_steps;
         self.updates = ck.updates;
         self.episodes = ck.episodes;
@@ -284,6 +295,57 @@ mod exact_plan {
             context: decode(&b.context).map_err(serde::de::Error::custom)?,
             tag: b.tag,
         })
+    }
+}
+
+mod exact_targets {
+    use moc_api::TaskSpec;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use super::HeldTarget;
+    use super::f32_bits::{decode, encode};
+
+    #[derive(Serialize, Deserialize)]
+    struct Bits {
+        goal: Option<String>,
+        initial_state: Option<String>,
+        episodes: usize,
+    }
+
+    pub fn serialize<S: Serializer>(v: &[Option<HeldTarget>], s: S) -> Result<S::Ok, S::Error> {
+        let bits: Vec<Option<Bits>> = v
+            .iter()
+            .map(|t| {
+                t.as_ref().map(|t| Bits {
+                    goal: t.task.goal.as_deref().map(encode),
+                    initial_state: t.task.initial_state.as_deref().map(encode),
+                    episodes: t.episodes,
+                })
+            })
+            .collect();
+        bits.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Vec<Option<HeldTarget>>, D::Error> {
+        let opt = |v: Option<String>| v.as_deref().map(decode).transpose();
+        Vec::<Option<Bits>>::deserialize(d)?
+            .into_iter()
+            .map(|b| {
+                b.map(|b| -> Result<HeldTarget, String> {
+                    Ok(HeldTarget {
+                        task: TaskSpec {
+                            goal: opt(b.goal)?,
+                            initial_state: opt(b.initial_state)?,
+                        },
+                        episodes: b.episodes,
+                    })
+                })
+                .transpose()
+                .map_err(serde::de::Error::custom)
+            })
+            .collect()
     }
 }
 

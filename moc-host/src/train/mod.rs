@@ -46,7 +46,7 @@ pub use curricula::{NoCurriculum, TeacherCurriculum};
 pub use observer::{NoObserver, TrainObserver};
 pub use setup::{Learners, PartError, PartKind, build_learners};
 
-use rollout::Slot;
+use rollout::{HeldTarget, Slot};
 
 /// `anyhow::Result`, named here so that crates without an `anyhow` dependency can implement
 /// [`TrainObserver::on_checkpoint`].
@@ -229,6 +229,9 @@ struct Trainer<'a> {
     eval_rows: Vec<EvalRow>,
     /// The running episode of each env copy.
     slots: Vec<Slot>,
+    /// Each env copy's target task and the episodes it has served
+    /// ([`EnvSpec::task_resample_every`]).
+    targets: Vec<Option<HeldTarget>>,
     rollout: Rollout,
     obs_batch: Vec<f32>,
     ctx_batch: Vec<f32>,
@@ -287,6 +290,7 @@ impl<'a> Trainer<'a> {
             recent: VecDeque::with_capacity(21),
             eval_rows: vec![],
             slots: Vec::with_capacity(dims.n_envs),
+            targets: vec![None; dims.n_envs],
             rollout: Rollout::with_capacity(
                 dims.n_envs,
                 dims.n_steps,

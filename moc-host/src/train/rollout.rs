@@ -29,6 +29,15 @@ pub(super) struct Slot {
     pub info: Info,
 }
 
+/// An env copy's target task, held for [`moc_api::EnvSpec::task_resample_every`] episodes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HeldTarget {
+    /// The task.
+    pub task: TaskSpec,
+    /// Episodes it has been the target of so far.
+    pub episodes: usize,
+}
+
 /// A task the env rejects is asked again this many times, then the target task is used.
 const MAX_TASK_ATTEMPTS: usize = 8;
 
@@ -43,7 +52,7 @@ impl Trainer<'_> {
     pub(super) fn begin_episode(&mut self, e: usize) -> anyhow::Result<Slot> {
         let cd = self.dims.ctx;
         let reset_seed = self.rng.next_u64();
-        let target = self.envs.env(e).sample_task(&mut self.task_rng);
+        let target = self.target_task(e);
         let mut attempt = 0;
         let (plan, obs) = loop {
             let mut plan = self
@@ -87,6 +96,26 @@ impl Trainer<'_> {
             len: 0,
             info: Info::default(),
         })
+    }
+
+    /// The target task of copy `e`'s next episode: the held one while it has served fewer than
+    /// `task_resample_every` episodes, else a fresh draw from the env's own distribution.
+    fn target_task(&mut self, e: usize) -> TaskSpec {
+        let every = self.env_spec.task_resample_every.max(1);
+        match &mut self.targets[e] {
+            Some(held) if held.episodes < every => {
+                held.episodes += 1;
+                held.task.clone()
+            }
+            slot => {
+                let task = self.envs.env(e).sample_task(&mut self.task_rng);
+                *slot = Some(HeldTarget {
+                    task: task.clone(),
+                    episodes: 1,
+                });
+                task
+            }
+        }
     }
 
     /// Runs `n_steps` steps of every copy into `self.rollout` (with `last_values` of the
