@@ -13,10 +13,13 @@ TEACHERS = teacher_names()
 
 
 def teacher_config(name: str, env) -> dict:
-    # `fixed` needs its task; every other teacher runs on its defaults.
+    # `fixed` needs its task and `adr` its thresholds (TeachMyAgent has no defaults for them);
+    # every other teacher runs on its defaults.
     if name == "fixed":
         space = env.goal_space
         return {"task": ((space.low + space.high) / 2).tolist()}
+    if name == "adr":
+        return {"threshold_low": 0.2, "threshold_high": 0.8}
     return {}
 
 
