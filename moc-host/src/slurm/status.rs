@@ -91,7 +91,11 @@ pub fn task_ending(log: &Path) -> String {
     };
     let last = |pred: &dyn Fn(&str) -> bool| text.lines().rev().find(|l| pred(l)).map(str::trim);
     let how = if let Some(l) = last(&|l| l.starts_with(EXIT_MARK)) {
-        format!("exit status {}", l.trim_start_matches(EXIT_MARK))
+        match l.trim_start_matches(EXIT_MARK) {
+            // moc's own SIGTERM exit: the signal reached moc before the script's trap ran.
+            "143" => "terminated by SIGTERM".to_string(),
+            code => format!("exit status {code}"),
+        }
     } else if last(&|l| l.starts_with(SIGTERM_MARK)).is_some() {
         "terminated by SIGTERM".to_string()
     } else {
@@ -405,6 +409,15 @@ mod tests {
                 "moc: error: m.toml: budget: must be positive\nmoc-slurm: exit status 2\n"
             ),
             "exit status 2: moc: error: m.toml: budget: must be positive"
+        );
+        // The step's SIGTERM can reach moc (which exits 143) before the script's trap runs.
+        assert_eq!(
+            log(
+                "d",
+                "slurmstepd-n1: error: *** JOB 8 ON n1 CANCELLED AT 2026-01-01T00:00:00 ***\n\
+                 moc-slurm: exit status 143\n"
+            ),
+            "terminated by SIGTERM: slurmstepd-n1: error: *** JOB 8 ON n1 CANCELLED AT 2026-01-01T00:00:00 ***"
         );
         assert_eq!(
             log("c", "moc: 1 run(s) done\n"),
