@@ -66,12 +66,15 @@ pub struct Registration {
     pub description: &'static str,
     /// The default config as JSON (with its `type` field).
     pub default_config: fn() -> serde_json::Value,
+    /// A test fake ([`register_test_plugin!`]): usable by name, not listed by `moc plugins`.
+    pub test_only: bool,
 }
 
 inventory::collect!(Registration);
 
 /// Registers a compiled-in plugin: its config type must implement `Default`, `Serialize` and
-/// the kind's config trait under `#[typetag::serde(name = NAME)]`.
+/// the kind's config trait under `#[typetag::serde(name = NAME)]` with the same `NAME` (checked
+/// by [`verify`] before the first config is read: a mismatch is an error naming the plugin).
 ///
 /// ```ignore
 /// moc_api::register_plugin!(Teacher, "random", RandomConfig, "uniform tasks over the box");
@@ -85,6 +88,24 @@ macro_rules! register_plugin {
                 name: $name,
                 description: $description,
                 default_config: || $crate::registry::tagged_default::<$config>($name),
+                test_only: false,
+            }
+        }
+    };
+}
+
+/// Registers a test fake like [`register_plugin!`]: usable by name in manifests and tests, but
+/// not listed by `moc plugins` (e.g. the test kit's `testkit/fake-env`).
+#[macro_export]
+macro_rules! register_test_plugin {
+    ($kind:ident, $name:literal, $config:ty, $description:literal) => {
+        $crate::inventory::submit! {
+            $crate::registry::Registration {
+                kind: $crate::registry::PluginKind::$kind,
+                name: $name,
+                description: $description,
+                default_config: || $crate::registry::tagged_default::<$config>($name),
+                test_only: true,
             }
         }
     };
@@ -126,17 +147,25 @@ pub struct PluginInfo {
     pub config: serde_json::Value,
     /// Origin.
     pub source: PluginSource,
+    /// A test fake, not listed by `moc plugins`.
+    pub test_only: bool,
 }
 
+#[cfg(feature = "tensor")]
 pub(crate) struct NativeEntry {
     pub info: PluginInfo,
-    #[cfg(feature = "tensor")]
-    pub module: Option<crate::native::host::NativeModuleFactory>,
+    pub factory: crate::native::host::NativeFactory,
+}
+
+#[cfg(not(feature = "tensor"))]
+pub(crate) struct NativeEntry {
+    pub info: PluginInfo,
 }
 
 pub(crate) static NATIVE: RwLock<Vec<NativeEntry>> = RwLock::new(Vec::new());
 
-/// Every registered plugin (compiled-in and native), sorted by kind then name.
+/// Every registered plugin (compiled-in, test fakes included, and native), sorted by kind then
+/// name. `moc plugins` shows those without [`PluginInfo::test_only`].
 pub fn plugins() -> Vec<PluginInfo> {
     let mut out: Vec<PluginInfo> = inventory::iter::<Registration>
         .into_iter()
@@ -146,6 +175,7 @@ pub fn plugins() -> Vec<PluginInfo> {
             description: r.description.to_string(),
             config: (r.default_config)(),
             source: PluginSource::Builtin,
+            test_only: r.test_only,
         })
         .collect();
     out.extend(
@@ -202,11 +232,15 @@ pub fn type_name(spec: &serde_json::Value) -> Result<&str> {
 }
 
 /// Checks that `spec`'s `type` is registered for `kind`, then deserialises it into the
-/// kind's typetag config `Box<T>`. Errors name the field path and the valid choices.
+/// kind's typetag config `Box<T>` (a native plugin's table becomes the kind's `native` config,
+/// checked by the plugin). Errors name the field path and the valid choices. The first call
+/// runs [`verify`]; a broken registration then fails every call with its error.
 pub fn typed_config<T: ?Sized>(kind: PluginKind, spec: &serde_json::Value) -> Result<Box<T>>
 where
     Box<T>: serde::de::DeserializeOwned,
 {
+    static VERIFIED: std::sync::OnceLock<Result<()>> = std::sync::OnceLock::new();
+    VERIFIED.get_or_init(verify).clone()?;
     let name = type_name(spec)?;
     let available = names(kind);
     if !available.iter().any(|n| n == name) {
@@ -215,6 +249,12 @@ where
             name: name.to_string(),
             available,
         });
+    }
+    #[cfg(feature = "tensor")]
+    if is_native(kind, name) {
+        let tagged = crate::native::host::native_config_json(kind, spec)?;
+        return serde_json::from_value::<Box<T>>(tagged)
+            .map_err(|e| MocError::invalid(format!("{kind} `{name}`: {e}")));
     }
     serde_path_to_error::deserialize::<_, Box<T>>(spec.clone()).map_err(|e| {
         let path = e.path().to_string();
@@ -251,7 +291,150 @@ where
 }
 
 /// A config as its JSON, with `type` and every field (defaults filled) — the round trip of
-/// [`typed_config`].
+/// [`typed_config`] (a native plugin's config comes back as `{ type = NAME, fields... }`).
 pub fn config_json<T: ?Sized + Serialize>(config: &T) -> Result<serde_json::Value> {
-    serde_json::to_value(config).map_err(|e| MocError::invalid(format!("config: {e}")))
+    let json =
+        serde_json::to_value(config).map_err(|e| MocError::invalid(format!("config: {e}")))?;
+    #[cfg(feature = "tensor")]
+    let json = crate::native::host::flatten_native_config(json);
+    Ok(json)
+}
+
+/// Checks every compiled-in registration: one name per kind, a default config that is a table
+/// whose `type` is the registered name, and the typetag name of the config type equal to the
+/// registered name (the default config deserialises through the kind's trait and serialises
+/// back unchanged). The error names the plugin and the fix.
+pub fn verify() -> Result<()> {
+    verify_registrations(inventory::iter::<Registration>)
+}
+
+fn verify_registrations<'a>(regs: impl IntoIterator<Item = &'a Registration>) -> Result<()> {
+    let mut seen = std::collections::BTreeSet::new();
+    for r in regs {
+        if !seen.insert((r.kind, r.name)) {
+            return Err(MocError::invalid(format!(
+                "{} `{}` is registered twice (two register_plugin! with one name)",
+                r.kind, r.name
+            )));
+        }
+        let default = (r.default_config)();
+        if default.get("type").and_then(|t| t.as_str()) != Some(r.name) {
+            return Err(MocError::invalid(format!(
+                "{} `{}`: the default config is not a table with `type = \"{}\"` (its config must serialise as a struct)",
+                r.kind, r.name, r.name
+            )));
+        }
+        let back = round_trip(r.kind, &default).map_err(|e| {
+            MocError::invalid(format!(
+                "{} `{}`: its config does not deserialise under the registered name ({e}); the config's #[typetag::serde(name = ...)] must be \"{}\"",
+                r.kind, r.name, r.name
+            ))
+        })?;
+        if back != default {
+            return Err(MocError::invalid(format!(
+                "{} `{}`: the config under typetag name \"{}\" is another type than the registered one (default {default} came back as {back})",
+                r.kind, r.name, r.name
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Deserialises a config table through `kind`'s typetag trait and serialises it back.
+fn round_trip(
+    kind: PluginKind,
+    v: &serde_json::Value,
+) -> std::result::Result<serde_json::Value, String> {
+    fn via<T: ?Sized + Serialize>(
+        v: &serde_json::Value,
+    ) -> std::result::Result<serde_json::Value, String>
+    where
+        Box<T>: serde::de::DeserializeOwned,
+    {
+        let config: Box<T> = serde_json::from_value(v.clone()).map_err(|e| e.to_string())?;
+        serde_json::to_value(&*config).map_err(|e| e.to_string())
+    }
+    match kind {
+        PluginKind::Env => via::<dyn crate::env::EnvConfig>(v),
+        PluginKind::Teacher => via::<dyn crate::teacher::TeacherConfig>(v),
+        #[cfg(feature = "tensor")]
+        PluginKind::Agent => via::<dyn crate::agent::AgentConfig>(v),
+        #[cfg(feature = "tensor")]
+        PluginKind::Curriculum => via::<dyn crate::curriculum::CurriculumConfig>(v),
+        #[cfg(feature = "tensor")]
+        PluginKind::CurriculumModule => via::<dyn crate::curriculum::CurriculumModuleConfig>(v),
+        #[cfg(feature = "tensor")]
+        PluginKind::Objective => via::<dyn crate::curriculum::ObjectiveConfig>(v),
+        // Without the tensor half these traits do not exist; nothing can implement them.
+        #[cfg(not(feature = "tensor"))]
+        _ => Ok(v.clone()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::teacher::{Teacher, TeacherConfig, TeacherInit};
+
+    #[derive(Debug, Default, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    struct Named {
+        width: u32,
+    }
+
+    #[typetag::serde(name = "registry-test/right")]
+    impl TeacherConfig for Named {
+        fn build(&self, _: &TeacherInit) -> Result<Box<dyn Teacher>> {
+            Err(MocError::invalid("not built in this test"))
+        }
+    }
+
+    fn reg(name: &'static str, default_config: fn() -> serde_json::Value) -> Registration {
+        Registration {
+            kind: PluginKind::Teacher,
+            name,
+            description: "",
+            default_config,
+            test_only: false,
+        }
+    }
+
+    #[test]
+    fn verify_catches_a_typetag_name_that_differs_from_the_registered_name() {
+        let right = reg("registry-test/right", || {
+            tagged_default::<Named>("registry-test/right")
+        });
+        assert!(verify_registrations([&right]).is_ok());
+
+        // register_plugin!(Teacher, "registry-test/wrong", Named, ...) with the typetag name
+        // "registry-test/right": the manifest name would never deserialise.
+        let wrong = reg("registry-test/wrong", || {
+            tagged_default::<Named>("registry-test/wrong")
+        });
+        let err = verify_registrations([&wrong]).unwrap_err().to_string();
+        assert!(
+            err.contains("teacher `registry-test/wrong`")
+                && err.contains("#[typetag::serde(name = ...)] must be \"registry-test/wrong\""),
+            "{err}"
+        );
+
+        let twice = verify_registrations([&right, &right])
+            .unwrap_err()
+            .to_string();
+        assert!(twice.contains("registered twice"), "{twice}");
+
+        let untyped = reg("registry-test/right", || serde_json::json!([1, 2]));
+        let err = verify_registrations([&untyped]).unwrap_err().to_string();
+        assert!(err.contains("not a table"), "{err}");
+    }
+
+    #[test]
+    fn every_compiled_in_registration_of_this_crate_verifies() {
+        verify().unwrap();
+        let fakes: Vec<_> = plugins().into_iter().filter(|p| p.test_only).collect();
+        assert!(
+            fakes.iter().any(|p| p.name == "testkit/fake-env"),
+            "{fakes:?}"
+        );
+    }
 }

@@ -71,6 +71,13 @@ pub trait Teacher: Send {
     /// The next task to train on.
     fn propose(&mut self) -> TaskSpec;
 
+    /// [`Teacher::propose`] for teachers that can fail (a native plugin's call, or an earlier
+    /// `observe`/`task_rejected` that failed): the trainer calls this one, so a fault stops the
+    /// run with its error instead of a made-up task. Default: `Ok(self.propose())`.
+    fn try_propose(&mut self) -> Result<TaskSpec> {
+        Ok(self.propose())
+    }
+
     /// Learns from the outcome of an episode run on `task`.
     fn observe(&mut self, task: &TaskSpec, outcome: &EpisodeOutcome);
 

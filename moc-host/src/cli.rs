@@ -135,9 +135,24 @@ pub struct BenchArgs {
 
 /// Parses the arguments, runs the command, maps every error to one line and exit code 2.
 pub fn main() -> ExitCode {
+    main_with(&[])
+}
+
+/// [`main`] of a user's own binary: every `moc` command, with the built-in plugins and the
+/// user's. Each `link` function (e.g. `my_plugins::link`) is called first, which names its
+/// crate in the binary so the linker keeps the crate's registrations:
+/// `fn main() -> ExitCode { moc_host::cli::main_with(&[my_plugins::link]) }`.
+/// The registrations are checked ([`moc_api::registry::verify`]) before the command runs.
+pub fn main_with(links: &[fn()]) -> ExitCode {
     crate::link_builtin_plugins();
+    for link in links {
+        link();
+    }
     let cli = Cli::parse();
-    match run(cli) {
+    let result = moc_api::registry::verify()
+        .map_err(anyhow::Error::new)
+        .and_then(|()| run(cli));
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("moc: error: {}", one_line(&e));
@@ -177,7 +192,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn print_plugins(json: bool) -> anyhow::Result<()> {
-    let plugins = moc_api::registry::plugins();
+    // Test fakes (`register_test_plugin!`) stay usable by name but are not listed.
+    let plugins: Vec<_> = moc_api::registry::plugins()
+        .into_iter()
+        .filter(|p| !p.test_only)
+        .collect();
     if json {
         let list: Vec<serde_json::Value> = plugins
             .iter()

@@ -314,7 +314,7 @@ impl Curriculum for TeacherCurriculum {
         _target: &TaskSpec,
     ) -> moc_api::Result<EpisodePlan> {
         Ok(EpisodePlan {
-            task: self.teacher.propose(),
+            task: self.teacher.try_propose()?,
             ..EpisodePlan::default()
         })
     }

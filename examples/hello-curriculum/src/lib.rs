@@ -6,7 +6,7 @@
 use std::ffi::CStr;
 
 use moc_api::EnvSpec;
-use moc_api::native::{NativeEffect, NativeModule, NativeShape, NativeSquash};
+use moc_api::native::{ModuleDeclaration, NativeEffect, NativeModule, NativeShape, NativeSquash};
 use serde::{Deserialize, Serialize};
 
 /// Config fields a manifest may set: `{ type = "hello-curriculum", width = 4, hidden = 16 }`.
@@ -49,13 +49,18 @@ impl NativeModule for HelloCurriculum {
         "hello".into()
     }
 
+    fn declaration(&self) -> ModuleDeclaration {
+        ModuleDeclaration {
+            effect: NativeEffect::Context,
+            squash: NativeSquash::Tanh,
+            mu: 0.0,
+        }
+    }
+
     fn shape(&self, _env: &EnvSpec) -> Result<NativeShape, String> {
         Ok(NativeShape {
             hidden: self.config.hidden,
             output: self.config.width,
-            effect: NativeEffect::Context,
-            squash: NativeSquash::Tanh,
-            mu: 0.0,
         })
     }
 }

@@ -51,7 +51,7 @@ impl EnvConfig for FakeEnvConfig {
     }
 }
 
-crate::register_plugin!(
+crate::register_test_plugin!(
     Env,
     "testkit/fake-env",
     FakeEnvConfig,
@@ -251,7 +251,7 @@ impl AgentConfig for FakeAgentConfig {
     }
 }
 
-crate::register_plugin!(
+crate::register_test_plugin!(
     Agent,
     "testkit/fake-agent",
     FakeAgentConfig,

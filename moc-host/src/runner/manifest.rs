@@ -2,7 +2,7 @@
 //! path and the valid choices) and expansion into runs.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use moc_api::registry::{PluginKind, typed_config};
 use moc_api::{AgentConfig, CurriculumConfig, EnvConfig, EnvSpec, MocError, TeacherConfig};
@@ -602,17 +602,11 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
     })
 }
 
+/// Loads a native library (a library already loaded, e.g. by `--plugin`, is not loaded again).
 fn load_native(path: &Path) -> Result<(), String> {
-    use std::sync::Mutex;
-    static LOADED: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
-    let canon = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
-    let mut loaded = LOADED.lock().unwrap_or_else(|e| e.into_inner());
-    if loaded.contains(&canon) {
-        return Ok(());
-    }
-    moc_api::native::host::load_plugin(path).map_err(|e| e.to_string())?;
-    loaded.push(canon);
-    Ok(())
+    moc_api::native::host::load_plugin(path)
+        .map(|_| ())
+        .map_err(|e| e.to_string())
 }
 
 fn parse_sweep(ctx: &Ctx, path: &str, v: &Value) -> Result<Sweep, ManifestError> {
