@@ -1,0 +1,155 @@
+//! The `native-point` environment.
+
+use std::ffi::CStr;
+
+use moc_api::native::{NativeEnv, ResetError, TaskRef};
+use moc_api::rand::SeedableRng;
+use moc_api::rand_chacha::ChaCha8Rng;
+use moc_api::{BoxSpace, EnvSpec, Info, Step};
+use serde::{Deserialize, Serialize};
+
+/// Config: `{ type = "native-point", episode_length = 50, radius = 0.1 }`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PointConfig {
+    /// Steps before truncation (default 50).
+    pub episode_length: usize,
+    /// Success radius around the goal (default 0.1).
+    pub radius: f32,
+}
+
+impl Default for PointConfig {
+    fn default() -> Self {
+        Self {
+            episode_length: 50,
+            radius: 0.1,
+        }
+    }
+}
+
+/// A damped point mass in `[-1, 1]^2`: `v <- 0.8 v + 0.1 a`, `p <- clip(p + 0.5 v)`;
+/// observation `[p, v, goal]`, reward `-|p - goal|`.
+pub struct PointEnv {
+    config: PointConfig,
+    p: [f32; 2],
+    v: [f32; 2],
+    goal: [f32; 2],
+    t: usize,
+}
+
+impl PointEnv {
+    fn obs(&self) -> Vec<f32> {
+        vec![
+            self.p[0],
+            self.p[1],
+            self.v[0],
+            self.v[1],
+            self.goal[0],
+            self.goal[1],
+        ]
+    }
+}
+
+impl NativeEnv for PointEnv {
+    const NAME: &'static CStr = c"native-point";
+    const DESCRIPTION: &'static CStr =
+        c"Rust native example: a damped 2-D point mass reaching a goal";
+    type Config = PointConfig;
+
+    fn create(config: PointConfig) -> Result<Self, String> {
+        if config.episode_length == 0 || !(config.radius > 0.0) {
+            return Err("episode_length and radius must be positive".into());
+        }
+        Ok(Self {
+            config,
+            p: [0.0; 2],
+            v: [0.0; 2],
+            goal: [0.0; 2],
+            t: 0,
+        })
+    }
+
+    fn spec(&self) -> EnvSpec {
+        EnvSpec {
+            name: "native-point".into(),
+            observation: BoxSpace::new(vec![-1.0, -1.0, -1.0, -1.0, -1.0, -1.0], vec![1.0; 6])
+                .expect("bounds"),
+            action: BoxSpace::uniform(2, -1.0, 1.0),
+            goal: Some(BoxSpace::uniform(2, -1.0, 1.0)),
+            initial_state: Some(BoxSpace::uniform(2, -1.0, 1.0)),
+            episode_length: self.config.episode_length,
+            layout: None,
+        }
+    }
+
+    fn reset(&mut self, seed: u64, task: TaskRef<'_>) -> Result<Vec<f32>, ResetError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let unit = BoxSpace::uniform(2, -1.0, 1.0);
+        let start = task
+            .initial_state
+            .map_or_else(|| unit.sample(&mut rng), <[f32]>::to_vec);
+        let goal = task
+            .goal
+            .map_or_else(|| unit.sample(&mut rng), <[f32]>::to_vec);
+        self.p = [start[0], start[1]];
+        self.goal = [goal[0], goal[1]];
+        self.v = [0.0; 2];
+        self.t = 0;
+        Ok(self.obs())
+    }
+
+    fn step(&mut self, action: &[f32]) -> Result<Step, String> {
+        for i in 0..2 {
+            self.v[i] = (0.8 * self.v[i] + 0.1 * action[i]).clamp(-1.0, 1.0);
+            self.p[i] = (self.p[i] + 0.5 * self.v[i]).clamp(-1.0, 1.0);
+        }
+        self.t += 1;
+        let d = ((self.p[0] - self.goal[0]).powi(2) + (self.p[1] - self.goal[1]).powi(2)).sqrt();
+        let success = d < self.config.radius;
+        Ok(Step {
+            obs: self.obs(),
+            reward: -d,
+            terminated: success,
+            truncated: !success && self.t >= self.config.episode_length,
+            info: Info {
+                fractional_success: (1.0 - d / 8f32.sqrt()).clamp(0.0, 1.0),
+                success,
+                achieved_goal: self.p.to_vec(),
+                desired_goal: self.goal.to_vec(),
+            },
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn honours_the_task_and_reaches_a_goal_with_a_proportional_push() {
+        let mut env = PointEnv::create(PointConfig::default()).unwrap();
+        let obs = env
+            .reset(
+                0,
+                TaskRef {
+                    goal: Some(&[0.5, -0.5]),
+                    initial_state: Some(&[-0.5, 0.5]),
+                },
+            )
+            .unwrap();
+        assert_eq!(obs, vec![-0.5, 0.5, 0.0, 0.0, 0.5, -0.5]);
+        let mut solved = false;
+        for _ in 0..50 {
+            let o = env.obs();
+            let a: Vec<f32> = (0..2)
+                .map(|i| (3.0 * (o[4 + i] - o[i]) - 4.0 * o[2 + i]).clamp(-1.0, 1.0))
+                .collect();
+            let s = env.step(&a).unwrap();
+            if s.terminated {
+                solved = true;
+                break;
+            }
+        }
+        assert!(solved);
+    }
+}
