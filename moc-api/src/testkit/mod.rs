@@ -1,5 +1,20 @@
-//! Test kit for testing modules in isolation, without the simulator: a deterministic fake
-//! environment with a settable task space, a fake agent, and a recording teacher.
+//! Test kit for testing plugins in isolation, without the host or the simulator.
+//!
+//! - Fakes: a deterministic [`FakeEnv`] with settable start and goal, a [`FakeAgent`] with a
+//!   differentiable [`LinearCritic`], and a [`RecordingTeacher`]. They are registered as
+//!   `testkit/fake-env` and `testkit/fake-agent` (usable in manifests, not listed by
+//!   `moc plugins`).
+//! - Contract checkers, each returning an error that names the broken rule: [`check_env`] (an
+//!   env config), [`check_agent`] (an agent config, on the fake env) and [`check_module`] (a
+//!   curriculum module, with Base-RNN weights generated here, gradient included).
+
+mod agent;
+mod env;
+mod module;
+
+pub use agent::check_agent;
+pub use env::check_env;
+pub use module::check_module;
 
 use std::sync::{Arc, Mutex};
 
