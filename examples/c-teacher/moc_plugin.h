@@ -88,7 +88,7 @@ typedef struct MocTeacherInit {
     uint32_t target;       /* MOC_TARGET_* */
     uint64_t seed;         /* seed of every random draw */
     const float *feasible; /* a feasible point (dim values) or NULL */
-    const uint8_t *env_spec_json;
+    const uint8_t *env_spec; /* the env's spec as JSON */
     size_t env_spec_len;
 } MocTeacherInit;
 

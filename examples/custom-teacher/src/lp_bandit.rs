@@ -88,10 +88,15 @@ impl LpBandit {
             return Err(bad("field `bins`: must be at least 1".into()));
         }
         if config.window < 2 {
-            return Err(bad("field `window`: must be at least 2 (a slope needs two points)".into()));
+            return Err(bad(
+                "field `window`: must be at least 2 (a slope needs two points)".into(),
+            ));
         }
         if !(0.0..=1.0).contains(&config.explore) {
-            return Err(bad(format!("field `explore`: {} is not in [0, 1]", config.explore)));
+            return Err(bad(format!(
+                "field `explore`: {} is not in [0, 1]",
+                config.explore
+            )));
         }
         let space = config.target.space(&init.env)?.clone();
         if !space.is_bounded() {
@@ -306,7 +311,10 @@ mod tests {
             }
         }
         let share = (tried[learning] - 2) as f32 / (400 - 32) as f32;
-        assert!(share > 0.8, "learning arm got {share} of the proposals: {tried:?}");
+        assert!(
+            share > 0.8,
+            "learning arm got {share} of the proposals: {tried:?}"
+        );
     }
 
     #[test]
@@ -334,12 +342,39 @@ mod tests {
     #[test]
     fn bad_fields_are_errors_naming_them() {
         for (config, field) in [
-            (LpBanditConfig { bins: 0, ..Default::default() }, "bins"),
-            (LpBanditConfig { bins: 100, ..Default::default() }, "bins"),
-            (LpBanditConfig { window: 1, ..Default::default() }, "window"),
-            (LpBanditConfig { explore: 1.5, ..Default::default() }, "explore"),
+            (
+                LpBanditConfig {
+                    bins: 0,
+                    ..Default::default()
+                },
+                "bins",
+            ),
+            (
+                LpBanditConfig {
+                    bins: 100,
+                    ..Default::default()
+                },
+                "bins",
+            ),
+            (
+                LpBanditConfig {
+                    window: 1,
+                    ..Default::default()
+                },
+                "window",
+            ),
+            (
+                LpBanditConfig {
+                    explore: 1.5,
+                    ..Default::default()
+                },
+                "explore",
+            ),
         ] {
-            let err = LpBandit::new(&config, &init(0)).err().expect("rejected").to_string();
+            let err = LpBandit::new(&config, &init(0))
+                .err()
+                .expect("rejected")
+                .to_string();
             assert!(err.contains(&format!("field `{field}`")), "{err}");
         }
     }

@@ -65,4 +65,63 @@ impl NativeModule for HelloCurriculum {
     }
 }
 
-moc_api::export_plugin!(modules: [HelloCurriculum]);
+/// `hello-potential`: a potential `Phi(s) = tanh(y(s))` of the state, evaluated at every step
+/// by a Base-RNN the Hyper-RNN generates; MOC's reward-shaping term uses it like a built-in
+/// potential module's (`{ type = "hello-potential", hidden = 8, mu = 0.99 }`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PotentialConfig {
+    /// Base-RNN hidden size.
+    pub hidden: usize,
+    /// `mu` of the shaping term `mu Phi(s') - Phi(s)`.
+    pub mu: f32,
+}
+
+impl Default for PotentialConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 8,
+            mu: 0.99,
+        }
+    }
+}
+
+/// The potential module.
+pub struct HelloPotential {
+    config: PotentialConfig,
+}
+
+impl NativeModule for HelloPotential {
+    const NAME: &'static CStr = c"hello-potential";
+    const DESCRIPTION: &'static CStr = c"example native module: a tanh potential of the state";
+    type Config = PotentialConfig;
+
+    fn create(config: PotentialConfig) -> Result<Self, String> {
+        if config.hidden == 0 || !config.mu.is_finite() {
+            return Err("hidden must be positive and mu finite".into());
+        }
+        Ok(Self { config })
+    }
+
+    fn role(&self) -> String {
+        "hello-potential".into()
+    }
+
+    /// A potential: the host evaluates it on every state (`BaseInput::State`).
+    fn declaration(&self) -> ModuleDeclaration {
+        ModuleDeclaration {
+            effect: NativeEffect::Potential,
+            squash: NativeSquash::Tanh,
+            mu: self.config.mu,
+        }
+    }
+
+    fn shape(&self, _env: &EnvSpec) -> Result<NativeShape, String> {
+        Ok(NativeShape {
+            hidden: self.config.hidden,
+            output: 1,
+        })
+    }
+}
+
+moc_api::export_plugin!(modules: [HelloCurriculum, HelloPotential]);

@@ -74,7 +74,8 @@ impl NativeTeacher for BandTeacher {
                 c.low, c.high
             ));
         }
-        if !(0.0..=1.0).contains(&c.explore) || !(c.noise >= 0.0 && c.noise.is_finite()) {
+        let noise_ok = c.noise >= 0.0 && c.noise.is_finite();
+        if !((0.0..=1.0).contains(&c.explore) && noise_ok) {
             return Err("explore must be in [0, 1] and noise finite and >= 0".into());
         }
         if c.buffer == 0 {
@@ -101,9 +102,11 @@ impl NativeTeacher for BandTeacher {
         }
         let pick = in_band[self.state.rng.random_range(0..in_band.len())];
         let mut x = self.state.memory[pick].0.clone();
-        for i in 0..x.len() {
-            let width = self.task_box.high[i] - self.task_box.low[i];
-            x[i] += self.config.noise * width * self.gaussian();
+        let widths: Vec<f32> = (self.task_box.high.iter().zip(&self.task_box.low))
+            .map(|(h, l)| h - l)
+            .collect();
+        for (v, width) in x.iter_mut().zip(widths) {
+            *v += self.config.noise * width * self.gaussian();
         }
         Ok(self.task_box.clip(&x))
     }

@@ -57,7 +57,7 @@ impl NativeEnv for PointEnv {
     type Config = PointConfig;
 
     fn create(config: PointConfig) -> Result<Self, String> {
-        if config.episode_length == 0 || !(config.radius > 0.0) {
+        if config.episode_length == 0 || config.radius.is_nan() || config.radius <= 0.0 {
             return Err("episode_length and radius must be positive".into());
         }
         Ok(Self {
@@ -99,9 +99,9 @@ impl NativeEnv for PointEnv {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, String> {
-        for i in 0..2 {
-            self.v[i] = (0.8 * self.v[i] + 0.1 * action[i]).clamp(-1.0, 1.0);
-            self.p[i] = (self.p[i] + 0.5 * self.v[i]).clamp(-1.0, 1.0);
+        for ((v, p), a) in self.v.iter_mut().zip(&mut self.p).zip(action) {
+            *v = (0.8 * *v + 0.1 * a).clamp(-1.0, 1.0);
+            *p = (*p + 0.5 * *v).clamp(-1.0, 1.0);
         }
         self.t += 1;
         let d = ((self.p[0] - self.goal[0]).powi(2) + (self.p[1] - self.goal[1]).powi(2)).sqrt();

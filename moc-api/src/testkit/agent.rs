@@ -38,7 +38,9 @@ pub fn check_agent(config: &dyn AgentConfig) -> Result<()> {
         n_envs: N_ENVS,
         seed: 5,
     };
-    let fail = |rule: &str, detail: String| Err(MocError::invalid(format!("check_agent: {rule}: {detail}")));
+    let fail = |rule: &str, detail: String| {
+        Err(MocError::invalid(format!("check_agent: {rule}: {detail}")))
+    };
     let (mut a, mut b) = (config.build(&init)?, config.build(&init)?);
     let steps = a.rollout_steps();
     if steps == 0 {
@@ -54,7 +56,10 @@ pub fn check_agent(config: &dyn AgentConfig) -> Result<()> {
     let ad = init.action.dim();
 
     let out = a.act(&obs, &ctx, false);
-    if out.actions.len() != N_ENVS * ad || out.log_probs.len() != N_ENVS || out.values.len() != N_ENVS {
+    if out.actions.len() != N_ENVS * ad
+        || out.log_probs.len() != N_ENVS
+        || out.values.len() != N_ENVS
+    {
         return fail(
             "act",
             format!(
@@ -70,11 +75,17 @@ pub fn check_agent(config: &dyn AgentConfig) -> Result<()> {
         return fail("act", format!("non-finite output {out:?}"));
     }
     if b.act(&obs, &ctx, false) != out {
-        return fail("seeded", "two agents of one init sample different actions".into());
+        return fail(
+            "seeded",
+            "two agents of one init sample different actions".into(),
+        );
     }
     let (d1, d2) = (a.act(&obs, &ctx, true), a.act(&obs, &ctx, true));
     if d1.actions != d2.actions || b.act(&obs, &ctx, true).actions != d1.actions {
-        return fail("seeded", "deterministic actions differ between calls or agents".into());
+        return fail(
+            "seeded",
+            "deterministic actions differ between calls or agents".into(),
+        );
     }
     let v = a.values(&obs, &ctx);
     if v.len() != N_ENVS || !all_finite(&v) {
@@ -91,11 +102,17 @@ pub fn check_agent(config: &dyn AgentConfig) -> Result<()> {
         return fail("learn", format!("stat `{k}` is {v}"));
     }
     if a.act(&obs, &ctx, true).actions == before {
-        return fail("learn", "the deterministic policy is unchanged after an update".into());
+        return fail(
+            "learn",
+            "the deterministic policy is unchanged after an update".into(),
+        );
     }
 
     let saved = a.save()?;
-    let mut c = config.build(&AgentInit { seed: 99, ..init.clone() })?;
+    let mut c = config.build(&AgentInit {
+        seed: 99,
+        ..init.clone()
+    })?;
     c.load(&saved)?;
     for deterministic in [true, false, false] {
         if a.act(&obs, &ctx, deterministic) != c.act(&obs, &ctx, deterministic) {
@@ -113,7 +130,10 @@ pub fn check_agent(config: &dyn AgentConfig) -> Result<()> {
         let act = tensor2(out.actions.clone(), N_ENVS, ad, &dev);
         let (sample, lp) = critic.sample_action(o.clone(), c.clone(), 3);
         let parts = [
-            ("q_value", to_vec(critic.q_value(o.clone(), act.clone(), c.clone()))),
+            (
+                "q_value",
+                to_vec(critic.q_value(o.clone(), act.clone(), c.clone())),
+            ),
             ("value", to_vec(critic.value(o.clone(), c.clone()))),
             ("log_prob", to_vec(critic.log_prob(o, c, act))),
             ("sample_action log-prob", to_vec(lp)),
@@ -124,7 +144,10 @@ pub fn check_agent(config: &dyn AgentConfig) -> Result<()> {
             }
         }
         if sample.dims() != [N_ENVS, ad] {
-            return fail("critic", format!("sample_action gave shape {:?}", sample.dims()));
+            return fail(
+                "critic",
+                format!("sample_action gave shape {:?}", sample.dims()),
+            );
         }
     }
     Ok(())
@@ -132,7 +155,12 @@ pub fn check_agent(config: &dyn AgentConfig) -> Result<()> {
 
 /// One rollout of `steps` steps per copy on the fake env, filled as the trainer fills it
 /// (time-major, time-limit bootstrapping, the next episode started after an end).
-fn collect(agent: &mut dyn Agent, env_config: &FakeEnvConfig, ctx: &[f32], steps: usize) -> Result<Rollout> {
+fn collect(
+    agent: &mut dyn Agent,
+    env_config: &FakeEnvConfig,
+    ctx: &[f32],
+    steps: usize,
+) -> Result<Rollout> {
     let mut envs: Vec<FakeEnv> = (0..N_ENVS)
         .map(|_| FakeEnv::new(env_config.clone()))
         .collect::<Result<_>>()?;
@@ -153,7 +181,9 @@ fn collect(agent: &mut dyn Agent, env_config: &FakeEnvConfig, ctx: &[f32], steps
             let clipped = env.spec().action.clip(a);
             let st = env.step(&clipped)?;
             rollout.obs.extend_from_slice(&obs[e]);
-            rollout.contexts.extend_from_slice(&ctx[e * CONTEXT..(e + 1) * CONTEXT]);
+            rollout
+                .contexts
+                .extend_from_slice(&ctx[e * CONTEXT..(e + 1) * CONTEXT]);
             rollout.actions.extend_from_slice(a);
             rollout.log_probs.push(out.log_probs[e]);
             rollout.values.push(out.values[e]);
@@ -190,7 +220,12 @@ mod tests {
     #[test]
     fn the_fake_agent_fails_the_learning_rule_it_does_not_meet() {
         // The fake agent counts updates but never changes its policy: check_agent says so.
-        let err = check_agent(&FakeAgentConfig::default()).unwrap_err().to_string();
-        assert!(err.contains("check_agent: learn: the deterministic policy is unchanged"), "{err}");
+        let err = check_agent(&FakeAgentConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("check_agent: learn: the deterministic policy is unchanged"),
+            "{err}"
+        );
     }
 }

@@ -40,7 +40,10 @@ pub fn check_env(config: &dyn EnvConfig) -> Result<()> {
     check_spec(&spec).or_else(|d| fail("spec", d))?;
     let twin_spec = config.build()?.spec().clone();
     if twin_spec != spec {
-        return fail("spec", "two builds of one config declare different specs".into());
+        return fail(
+            "spec",
+            "two builds of one config declare different specs".into(),
+        );
     }
     check_tasks(env.as_mut(), config).or_else(|d| fail("tasks", d))?;
     for episode in 0..EPISODES {
@@ -76,7 +79,10 @@ fn check_spec(spec: &EnvSpec) -> std::result::Result<(), String> {
     Ok(())
 }
 
-fn check_tasks(env: &mut dyn Environment, config: &dyn EnvConfig) -> std::result::Result<(), String> {
+fn check_tasks(
+    env: &mut dyn Environment,
+    config: &dyn EnvConfig,
+) -> std::result::Result<(), String> {
     let spec = env.spec().clone();
     let e = |m: MocError| m.to_string();
     let a = env.sample_task(&mut ChaCha8Rng::seed_from_u64(11));
@@ -85,7 +91,9 @@ fn check_tasks(env: &mut dyn Environment, config: &dyn EnvConfig) -> std::result
         .map_err(e)?
         .sample_task(&mut ChaCha8Rng::seed_from_u64(11));
     if a != b {
-        return Err(format!("sample_task differs for one RNG seed: {a:?} vs {b:?}"));
+        return Err(format!(
+            "sample_task differs for one RNG seed: {a:?} vs {b:?}"
+        ));
     }
     for seed in 0..8 {
         let task = env.sample_task(&mut ChaCha8Rng::seed_from_u64(seed));
@@ -117,7 +125,9 @@ fn check_tasks(env: &mut dyn Environment, config: &dyn EnvConfig) -> std::result
         match env.reset(0, &task) {
             Ok(_) => return Err(format!("reset accepted {task:?}")),
             Err(m) if !m.to_string().contains(&field) => {
-                return Err(format!("refusing {task:?} the error must name `{field}`: {m}"));
+                return Err(format!(
+                    "refusing {task:?} the error must name `{field}`: {m}"
+                ));
             }
             Err(_) => {}
         }
@@ -222,7 +232,9 @@ fn twin_episode(config: &dyn EnvConfig, episode: u64) -> std::result::Result<(),
         return Err(format!("reset gave the observation {oa:?}"));
     }
     if bits(&oa) != bits(&ob) {
-        return Err(format!("two resets with seed {episode} and {task:?} differ"));
+        return Err(format!(
+            "two resets with seed {episode} and {task:?} differ"
+        ));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(episode);
     for t in 1..=spec.episode_length {
@@ -265,7 +277,12 @@ fn bad_actions(config: &dyn EnvConfig) -> std::result::Result<(), String> {
     nan[0] = f32::NAN;
     let mut inf = centre(&spec);
     inf[0] = f32::INFINITY;
-    for (what, bad) in [("short", short), ("long", long), ("NaN", nan), ("infinite", inf)] {
+    for (what, bad) in [
+        ("short", short),
+        ("long", long),
+        ("NaN", nan),
+        ("infinite", inf),
+    ] {
         if a.step(&bad).is_ok() {
             return Err(format!("a {what} action {bad:?} was accepted"));
         }
@@ -297,8 +314,8 @@ fn same_step(a: &Step, b: &Step) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testkit::{FakeEnv, FakeEnvConfig};
     use crate::BoxSpace;
+    use crate::testkit::{FakeEnv, FakeEnvConfig};
     use rand::RngCore;
     use serde::{Deserialize, Serialize};
 
@@ -374,7 +391,9 @@ mod tests {
         fn sample_task(&self, rng: &mut dyn RngCore) -> TaskSpec {
             if self.fault == Break::RandomSample {
                 let fresh = rand::random::<u64>();
-                return self.inner.sample_task(&mut ChaCha8Rng::seed_from_u64(fresh));
+                return self
+                    .inner
+                    .sample_task(&mut ChaCha8Rng::seed_from_u64(fresh));
             }
             self.inner.sample_task(rng)
         }

@@ -123,17 +123,20 @@ fn inspect(
     let in_box = |t: &Tensor<1>, space: &Option<crate::BoxSpace>, what: &str| {
         let v = to_vec(t.clone());
         match space {
-            None => Some(format!("a {what} effect, but env `{}` has no {what} box", env.name)),
-            Some(s) if !s.contains(&v) => {
-                Some(format!("the {what} {v:?} is outside the box [{:?}, {:?}]", s.low, s.high))
-            }
+            None => Some(format!(
+                "a {what} effect, but env `{}` has no {what} box",
+                env.name
+            )),
+            Some(s) if !s.contains(&v) => Some(format!(
+                "the {what} {v:?} is outside the box [{:?}, {:?}]",
+                s.low, s.high
+            )),
             _ => None,
         }
     };
     let per_episode = |what: &str| {
-        (input == BaseInput::State).then(|| {
-            format!("a State-input module cannot make a per-episode {what} effect")
-        })
+        (input == BaseInput::State)
+            .then(|| format!("a State-input module cannot make a per-episode {what} effect"))
     };
     match effect {
         ModuleEffect::Goal(t) => (
@@ -175,7 +178,9 @@ fn inspect(
                     (phi.dims()[0] != rows)
                         .then(|| format!("{} potentials for {rows} states", phi.dims()[0]))
                 })
-                .or_else(|| (!finite(phi) || !mu.is_finite()).then(|| "a non-finite potential".to_string()));
+                .or_else(|| {
+                    (!finite(phi) || !mu.is_finite()).then(|| "a non-finite potential".to_string())
+                });
             (vec![phi.clone()], problem)
         }
     }
@@ -184,12 +189,15 @@ fn inspect(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Environment;
     use crate::curriculum::BaseRnnShape;
     use crate::testkit::{FakeEnv, FakeEnvConfig};
-    use crate::Environment;
 
     fn env() -> EnvSpec {
-        FakeEnv::new(FakeEnvConfig::default()).unwrap().spec().clone()
+        FakeEnv::new(FakeEnvConfig::default())
+            .unwrap()
+            .spec()
+            .clone()
     }
 
     /// A goal module (tanh into the box) with one fault switchable at a time.
@@ -240,7 +248,10 @@ mod tests {
             let err = check_module(&GoalModule { fault: Some(fault) }, &env)
                 .expect_err(fault)
                 .to_string();
-            assert!(err.contains(rule) && err.contains("`test-goal`"), "{fault}: {err}");
+            assert!(
+                err.contains(rule) && err.contains("`test-goal`"),
+                "{fault}: {err}"
+            );
         }
     }
 }
