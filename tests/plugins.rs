@@ -508,6 +508,32 @@ teacher = "random"
     let st = statuses(&out);
     assert_eq!(st.len(), 6, "{st:?}");
     assert!(st.iter().all(|(_, s)| s.contains("done")), "{st:?}");
+
+    // A native plugin's fields are checked by the plugin when the manifest is read: a typo is
+    // an error naming the field path and the valid fields, and nothing is written.
+    let text = std::fs::read_to_string(&manifest)
+        .unwrap()
+        .replace("bins = 3", "bin = 3");
+    std::fs::write(&manifest, text).unwrap();
+    let bad_out = tmp.path().join("bad");
+    let out = moc(
+        &[
+            "run",
+            manifest.to_str().unwrap(),
+            "--out",
+            bad_out.to_str().unwrap(),
+        ],
+        &[],
+    );
+    assert_one_line_exit_2(
+        out,
+        &[
+            "methods[1].teacher.bin",
+            "teacher `c-lp-grid`",
+            "unknown field `bin`, expected one of `bins`",
+        ],
+    );
+    assert!(!bad_out.exists(), "nothing written");
 }
 
 /// What a training run did: its evaluations, its checkpoints (through JSON, as they are
