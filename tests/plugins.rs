@@ -536,6 +536,33 @@ teacher = "random"
     assert!(!bad_out.exists(), "nothing written");
 }
 
+#[test]
+fn native_envs_in_rust_and_c_pass_check_env_through_the_adapter() {
+    moc_host::link_builtin_plugins();
+    for lib in [
+        c_plugin(),
+        plugin_lib("native-teacher"),
+        plugin_lib("faulty-plugin"),
+    ] {
+        moc_api::native::host::load_plugin(&lib).unwrap();
+    }
+    for name in ["c-line", "native-point", "faulty-env"] {
+        let config =
+            typed_config::<dyn EnvConfig>(PluginKind::Env, &json!({ "type": name })).unwrap();
+        moc_api::testkit::check_env(config.as_ref()).unwrap_or_else(|e| panic!("{e}"));
+    }
+    // The checker sees through the adapter: an env returning short observations fails it.
+    let short = typed_config::<dyn EnvConfig>(
+        PluginKind::Env,
+        &json!({ "type": "faulty-env", "fault": "short-obs" }),
+    )
+    .unwrap();
+    let err = moc_api::testkit::check_env(short.as_ref())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("step returned 1 observation values"), "{err}");
+}
+
 /// What a training run did: its evaluations, its checkpoints (through JSON, as they are
 /// written to disk) and every training episode (copy, task, outcome) as JSON.
 struct Recorded {

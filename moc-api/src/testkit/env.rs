@@ -334,6 +334,7 @@ mod tests {
         RandomSample,
         FractionalAboveOne,
         AcceptsOutOfBoxGoal,
+        UnseededStep,
     }
 
     #[derive(Debug, Serialize, Deserialize)]
@@ -384,6 +385,7 @@ mod tests {
                 }
                 Break::NanObservation => s.obs[0] = f32::NAN,
                 Break::FractionalAboveOne => s.info.fractional_success = 1.5,
+                Break::UnseededStep => s.reward += rand::random::<f32>(),
                 _ => {}
             }
             Ok(s)
@@ -412,6 +414,7 @@ mod tests {
             (Break::RandomSample, "sample_task differs"),
             (Break::FractionalAboveOne, "fractional_success is 1.5"),
             (Break::AcceptsOutOfBoxGoal, "reset accepted"),
+            (Break::UnseededStep, "differs between two copies"),
         ] {
             let err = check_env(&Broken(fault)).expect_err(&format!("{fault:?} caught"));
             let err = err.to_string();
