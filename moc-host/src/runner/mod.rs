@@ -115,41 +115,19 @@ pub fn prepare(file: &str, text: &str, base: &Path) -> Result<Prepared, Manifest
 
 /// `moc run`.
 pub fn cli_run(args: &crate::cli::RunArgs) -> anyhow::Result<()> {
-    let (file, text, base) = match &args.manifest {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("{}: cannot read", p.display()))?;
-            (
-                p.display().to_string(),
-                text,
-                p.parent().map(Path::to_path_buf).unwrap_or_default(),
-            )
-        }
-        None => (
-            QUICKSTART_FILE.to_string(),
-            QUICKSTART.to_string(),
-            PathBuf::from("."),
-        ),
+    let request = RunRequest {
+        manifest: args.manifest.clone(),
+        out: args.out.clone(),
+        jobs: args.jobs,
+        shard: args.shard.as_deref().map(parse_shard).transpose()?,
+        no_report: args.no_report,
     };
-    let shard = args.shard.as_deref().map(parse_shard).transpose()?;
-    if args.jobs == Some(0) {
-        anyhow::bail!("--jobs 0: need at least one parallel run");
-    }
-    let prepared = prepare(&file, &text, &base)?;
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("moc-runs").join(manifest::sanitize(&prepared.manifest.name))
-    });
-    let jobs = args.jobs.unwrap_or_else(|| {
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-    });
-    let summary = run_sweep(&prepared, &out, jobs, shard)?;
-    let report = if args.no_report {
-        "not written (--no-report)".to_string()
-    } else {
-        crate::report::write_report(&out, &[])?;
-        out.join("report.md").display().to_string()
+    let RunResult {
+        report, summary, ..
+    } = run_manifest(&request)?;
+    let report = match report {
+        Some(path) => path.display().to_string(),
+        None => "not written (--no-report)".to_string(),
     };
     eprintln!(
         "moc: {} run(s) done, {} skipped (finished before), {} failed; report: {report}",
@@ -167,6 +145,84 @@ pub fn cli_run(args: &crate::cli::RunArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// What `moc run` is asked to do, in the library's own types (the CLI and the Python
+/// bindings both go through [`run_manifest`]).
+#[derive(Clone, Debug, Default)]
+pub struct RunRequest {
+    /// Manifest file (TOML); `None`: the built-in quickstart.
+    pub manifest: Option<PathBuf>,
+    /// Output directory; `None`: `moc-runs/<manifest name>`.
+    pub out: Option<PathBuf>,
+    /// Parallel runs; `None`: one per core.
+    pub jobs: Option<usize>,
+    /// Only shard `i` of `n`.
+    pub shard: Option<(usize, usize)>,
+    /// Do not write the report (a Slurm array task reports once after the array).
+    pub no_report: bool,
+}
+
+/// What [`run_manifest`] did.
+#[derive(Debug)]
+pub struct RunResult {
+    /// The output directory.
+    pub out: PathBuf,
+    /// The report written there (`None` with `no_report`).
+    pub report: Option<PathBuf>,
+    /// Runs done, skipped and failed.
+    pub summary: SweepSummary,
+}
+
+/// `moc run` as a library call: validates the manifest, runs (this shard of) the sweep into
+/// the output directory, resuming whatever is unfinished there, and writes the report (unless
+/// `no_report`).
+pub fn run_manifest(request: &RunRequest) -> anyhow::Result<RunResult> {
+    let (file, text, base) = match &request.manifest {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("{}: cannot read", p.display()))?;
+            (
+                p.display().to_string(),
+                text,
+                p.parent().map(Path::to_path_buf).unwrap_or_default(),
+            )
+        }
+        None => (
+            QUICKSTART_FILE.to_string(),
+            QUICKSTART.to_string(),
+            PathBuf::from("."),
+        ),
+    };
+    if let Some((i, n)) = request.shard
+        && (n == 0 || i >= n)
+    {
+        anyhow::bail!("shard {i}/{n}: expected i/n with 0 <= i < n (e.g. 0/4)");
+    }
+    if request.jobs == Some(0) {
+        anyhow::bail!("--jobs 0: need at least one parallel run");
+    }
+    let prepared = prepare(&file, &text, &base)?;
+    let out = request.out.clone().unwrap_or_else(|| {
+        PathBuf::from("moc-runs").join(manifest::sanitize(&prepared.manifest.name))
+    });
+    let jobs = request.jobs.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    let summary = run_sweep(&prepared, &out, jobs, request.shard)?;
+    let report = if request.no_report {
+        None
+    } else {
+        crate::report::write_report(&out, &[])?;
+        Some(out.join("report.md"))
+    };
+    Ok(RunResult {
+        report,
+        out,
+        summary,
+    })
 }
 
 /// What a sweep did.
