@@ -685,7 +685,10 @@ impl TeacherCore {
     /// The next task: `(goal, initial_state)`.
     fn propose(&self) -> PyResult<TaskParts> {
         guarded(&self.what, || {
-            Ok(task_parts(lock(&self.teacher, &self.what)?.propose()))
+            let task = lock(&self.teacher, &self.what)?
+                .try_propose()
+                .map_err(moc_err)?;
+            Ok(task_parts(task))
         })
     }
 
@@ -757,8 +760,12 @@ impl TeacherCore {
 #[pyfunction]
 fn plugins_json() -> PyResult<String> {
     guarded("listing plugins", || {
-        serde_json::to_string(&registry::plugins())
-            .map_err(|e| PyRuntimeError::new_err(format!("plugins: {e}")))
+        // As `moc plugins --json`: test fakes are usable by name but not listed.
+        let listed: Vec<_> = registry::plugins()
+            .into_iter()
+            .filter(|p| !p.test_only)
+            .collect();
+        serde_json::to_string(&listed).map_err(|e| PyRuntimeError::new_err(format!("plugins: {e}")))
     })
 }
 
