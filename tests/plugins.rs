@@ -723,6 +723,7 @@ fn moc_curriculum(modules: serde_json::Value) -> Box<dyn moc_api::Curriculum> {
             n_envs: 1,
             gamma: 0.99,
             seed: 1,
+            run_id: String::new(),
         })
         .unwrap()
 }

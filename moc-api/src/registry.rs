@@ -239,39 +239,102 @@ pub fn typed_config<T: ?Sized>(kind: PluginKind, spec: &serde_json::Value) -> Re
 where
     Box<T>: serde::de::DeserializeOwned,
 {
+    typed_config_at(kind, spec).map_err(ConfigError::into_error)
+}
+
+/// Why a plugin config table does not deserialise: the field path inside the table where it
+/// fails (`type`, `fit_rate`, `em.tol`; empty for the table as a whole) and the error.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConfigError {
+    /// Field path inside the table (empty: the table itself).
+    pub field: String,
+    /// What is wrong (an [`MocError::Unknown`] for an unregistered `type`).
+    pub error: MocError,
+}
+
+impl ConfigError {
+    /// The error as one [`MocError`] naming the field, as [`typed_config`] returns it.
+    pub fn into_error(self) -> MocError {
+        match self.error {
+            unknown @ MocError::Unknown { .. } => unknown,
+            other if self.field.is_empty() || self.field == "type" => other,
+            other => {
+                let (head, inner) = match other.to_string().split_once(": ") {
+                    Some((head, inner)) => (head.to_string(), inner.to_string()),
+                    None => (String::new(), other.to_string()),
+                };
+                MocError::invalid(format!("{head}: field `{}`: {inner}", self.field))
+            }
+        }
+    }
+}
+
+/// [`typed_config`] with the failing field kept apart from the message, for callers that report
+/// field paths of their own (the manifest validator).
+pub fn typed_config_at<T: ?Sized>(
+    kind: PluginKind,
+    spec: &serde_json::Value,
+) -> std::result::Result<Box<T>, ConfigError>
+where
+    Box<T>: serde::de::DeserializeOwned,
+{
+    let at = |field: &str, error: MocError| ConfigError {
+        field: field.to_string(),
+        error,
+    };
     static VERIFIED: std::sync::OnceLock<Result<()>> = std::sync::OnceLock::new();
-    VERIFIED.get_or_init(verify).clone()?;
-    let name = type_name(spec)?;
+    VERIFIED.get_or_init(verify).clone().map_err(|e| at("", e))?;
+    let name = type_name(spec).map_err(|e| at("type", e))?;
     let available = names(kind);
     if !available.iter().any(|n| n == name) {
-        return Err(MocError::Unknown {
-            kind: kind.to_string(),
-            name: name.to_string(),
-            available,
-        });
+        return Err(at(
+            "type",
+            MocError::Unknown {
+                kind: kind.to_string(),
+                name: name.to_string(),
+                available,
+            },
+        ));
     }
     #[cfg(feature = "tensor")]
     if is_native(kind, name) {
-        let tagged = crate::native::host::native_config_json(kind, spec)?;
+        let tagged = crate::native::host::native_config_json(kind, spec).map_err(|e| {
+            // The plugin checks its table as a whole: find the field that fails on its own.
+            let field = native_failing_field(kind, name, spec).unwrap_or_default();
+            at(&field, e)
+        })?;
         return serde_json::from_value::<Box<T>>(tagged)
-            .map_err(|e| MocError::invalid(format!("{kind} `{name}`: {e}")));
+            .map_err(|e| at("", MocError::invalid(format!("{kind} `{name}`: {e}"))));
     }
     serde_path_to_error::deserialize::<_, Box<T>>(spec.clone()).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner().to_string();
-        let path = if path == "." || path.is_empty() {
+        let field = if path == "." || path.is_empty() {
             // typetag buffers the table, which hides the path: find the field that fails on
             // its own.
             failing_field::<T>(name, spec).unwrap_or_default()
         } else {
             path
         };
-        if path.is_empty() {
-            MocError::invalid(format!("{kind} `{name}`: {inner}"))
-        } else {
-            MocError::invalid(format!("{kind} `{name}`: field `{path}`: {inner}"))
-        }
+        at(
+            &field,
+            MocError::invalid(format!("{kind} `{name}`: {inner}")),
+        )
     })
+}
+
+#[cfg(feature = "tensor")]
+fn native_failing_field(kind: PluginKind, name: &str, spec: &serde_json::Value) -> Option<String> {
+    let fields = spec.as_object()?;
+    fields
+        .iter()
+        .filter(|(k, _)| *k != "type")
+        .find_map(|(k, v)| {
+            let alone = serde_json::json!({ "type": name, k.as_str(): v });
+            crate::native::host::native_config_json(kind, &alone)
+                .is_err()
+                .then(|| k.clone())
+        })
 }
 
 fn failing_field<T: ?Sized>(name: &str, spec: &serde_json::Value) -> Option<String>

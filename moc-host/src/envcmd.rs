@@ -183,7 +183,7 @@ pub fn trace(request: &TraceRequest, out: &mut dyn std::io::Write) -> anyhow::Re
         let mut rejected = vec![];
         let (task, obs) = loop {
             let task = match teacher.as_mut() {
-                Some(t) if rejected.len() < MAX_REJECTIONS => t.propose(),
+                Some(t) if rejected.len() < MAX_REJECTIONS => t.try_propose()?,
                 _ => TaskSpec::default(),
             };
             match env.reset(episode_seed, &task) {

@@ -55,12 +55,15 @@ def run(
     *,
     jobs: int | None = None,
     shard=None,
+    resume: bool = False,
     no_report: bool = False,
 ) -> RunResult:
     """Runs a manifest exactly as ``moc run MANIFEST --out OUT`` (``manifest=None``: the
-    built-in quickstart): validates it, runs (this ``shard`` ``"i/n"`` of) the sweep,
-    resuming what is unfinished in ``out``, and writes ``out/report.md`` (unless
-    ``no_report``, as ``--no-report``). Blocks until done, with the GIL released."""
+    built-in quickstart): validates it, runs (this ``shard`` ``"i/n"`` of) the sweep and
+    writes ``out/report.md`` (unless ``no_report``, as ``--no-report``). Runs that already
+    have a directory in ``out`` are an error unless ``resume`` (as ``--resume``: finished
+    runs are skipped, the others continue from their last checkpoint). Blocks until done,
+    with the GIL released."""
     if jobs is not None and (not isinstance(jobs, int) or jobs < 1):
         raise ValueError(f"jobs: expected a positive integer, got {jobs!r}")
     r = _moc.run(
@@ -68,6 +71,7 @@ def run(
         None if out is None else os.fspath(out),
         jobs,
         _shard(shard),
+        bool(resume),
         bool(no_report),
     )
     return RunResult(*r[:4], failed=list(r[4]))
