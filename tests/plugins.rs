@@ -624,6 +624,7 @@ fn native_teachers_are_deterministic_and_resume_exactly_from_their_saved_state()
             eval_every: 500,
             eval_episodes: 3,
             checkpoint_every: 1000,
+            run_id: format!("native-{teacher}"),
         };
         let whole = train_recording(&spec, None);
         let again = train_recording(&spec, None);
@@ -806,6 +807,7 @@ fn native_potential_module_reads_the_state_and_shapes_rewards_inside_moc() {
         eval_every: 200,
         eval_episodes: 2,
         checkpoint_every: 0,
+        run_id: "native-potential".into(),
     };
     let summary = moc_host::train::train(&spec, None, &mut moc_host::train::NoObserver).unwrap();
     assert_eq!(summary.eval_rows.len(), 2);

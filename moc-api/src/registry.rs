@@ -283,7 +283,10 @@ where
         error,
     };
     static VERIFIED: std::sync::OnceLock<Result<()>> = std::sync::OnceLock::new();
-    VERIFIED.get_or_init(verify).clone().map_err(|e| at("", e))?;
+    VERIFIED
+        .get_or_init(verify)
+        .clone()
+        .map_err(|e| at("", e))?;
     let name = type_name(spec).map_err(|e| at("type", e))?;
     let available = names(kind);
     if !available.iter().any(|n| n == name) {
