@@ -563,6 +563,39 @@ fn native_envs_in_rust_and_c_pass_check_env_through_the_adapter() {
     assert!(err.contains("step returned 1 observation values"), "{err}");
 }
 
+#[test]
+fn native_teachers_in_rust_and_c_pass_check_teacher_through_the_adapter() {
+    use moc_api::testkit::{TeacherCheck, check_teacher};
+    moc_host::link_builtin_plugins();
+    for lib in [c_plugin(), plugin_lib("native-teacher")] {
+        moc_api::native::host::load_plugin(&lib).unwrap();
+    }
+    for name in ["c-lp-grid", "native-band"] {
+        for (target, check) in [
+            ("goal", TeacherCheck::goal(100)),
+            ("initial-state", TeacherCheck::initial_state(100)),
+        ] {
+            let config = typed_config::<dyn TeacherConfig>(
+                PluginKind::Teacher,
+                &json!({ "type": name, "target": target }),
+            )
+            .unwrap();
+            check_teacher(config.as_ref(), &check).unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+    }
+    // The checker sees through the adapter: a proposal outside the box fails it.
+    moc_api::native::host::load_plugin(&plugin_lib("faulty-plugin")).unwrap();
+    let outside = typed_config::<dyn TeacherConfig>(
+        PluginKind::Teacher,
+        &json!({ "type": "faulty-teacher", "fault": "outside" }),
+    )
+    .unwrap();
+    let err = check_teacher(outside.as_ref(), &TeacherCheck::goal(20))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("outside the bounds"), "{err}");
+}
+
 /// What a training run did: its evaluations, its checkpoints (through JSON, as they are
 /// written to disk) and every training episode (copy, task, outcome) as JSON.
 struct Recorded {

@@ -150,7 +150,8 @@ typedef struct MocEnvVTable {
     int32_t (*check_config)(const uint8_t *config, size_t len, MocString *err); /* optional */
     int32_t (*create)(const uint8_t *config, size_t len, void **handle, MocString *err);
     /* the spec as JSON: {"observation":{"low":[..],"high":[..]},"action":{..},"goal":{..}|null,
-     * "initial_state":{..}|null,"episode_length":N,"layout":null} ("name" may be left out) */
+     * "initial_state":{..}|null,"episode_length":N,"layout":null} ("name" may be left out;
+     * an infinite bound is the string "inf" or "-inf") */
     int32_t (*spec)(void *handle, MocString *out, MocString *err);
     int32_t (*reset)(void *handle, uint64_t seed, const MocTask *task, float *obs, size_t obs_cap,
                      size_t *obs_len, MocString *err); /* MOC_REJECTED: infeasible task */

@@ -380,6 +380,19 @@ mod tests {
     }
 
     #[test]
+    fn passes_the_teacher_contract_of_the_test_kit() {
+        // In the box also while tasks are rejected, seeded, exact save/load through JSON, no
+        // panic on 1-D or zero-width boxes: for goals and for start states.
+        use moc_api::testkit::{TeacherCheck, check_teacher};
+        check_teacher(&LpBanditConfig::default(), &TeacherCheck::goal(100)).unwrap();
+        let starts = LpBanditConfig {
+            target: TaskTarget::InitialState,
+            ..Default::default()
+        };
+        check_teacher(&starts, &TeacherCheck::initial_state(100)).unwrap();
+    }
+
+    #[test]
     fn registered_under_its_typetag_name_and_read_from_a_manifest_table() {
         moc_api::registry::verify().unwrap();
         let spec = moc_api::serde_json::json!({ "type": "custom/lp-bandit", "bins": 3 });

@@ -5,8 +5,9 @@
 //!   `testkit/fake-env` and `testkit/fake-agent` (usable in manifests, not listed by
 //!   `moc plugins`).
 //! - Contract checkers, each returning an error that names the broken rule: [`check_env`] (an
-//!   env config), [`check_agent`] (an agent config, on the fake env) and [`check_module`] (a
-//!   curriculum module, with Base-RNN weights generated here, gradient included).
+//!   env config), [`check_agent`] (an agent config, on the fake env), [`check_module`] (a
+//!   curriculum module, with Base-RNN weights generated here, gradient included) and
+//!   [`check_teacher`] (a teacher config; the synthetic envs and students are in [`teacher`]).
 
 mod agent;
 mod env;
@@ -17,6 +18,9 @@ pub use env::check_env;
 pub use module::check_module;
 
 use std::sync::{Arc, Mutex};
+
+pub mod teacher;
+pub use teacher::{TeacherCheck, TeacherOp, check_teacher, check_teacher_ops};
 
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;

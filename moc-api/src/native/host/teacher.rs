@@ -5,7 +5,8 @@
 //!
 //! `Teacher::observe` and `task_rejected` cannot fail; when the plugin's call does, the error is
 //! kept and returned by the next [`Teacher::try_propose`] (the trainer's next call), so the run
-//! stops at once with the plugin's message.
+//! stops at once with the plugin's message. A task that does not set the teacher's part (an
+//! episode the trainer ran on another task) is not passed to the plugin.
 
 use std::ffi::c_void;
 
@@ -199,12 +200,12 @@ fn from_hex(s: &str) -> std::result::Result<Vec<u8>, String> {
 }
 
 impl NativeTeacherInstance {
-    fn task_vector<'a>(&self, task: &'a TaskSpec, what: &str) -> Result<&'a [f32]> {
-        let x = self.target.get(task).ok_or_else(|| {
-            self.factory
-                .origin
-                .error(format!("{what}: the task sets no {:?}", self.target))
-        })?;
+    /// The teacher's part of `task`; `None` when the task does not set it (an episode the
+    /// trainer ran on another task, which tells this teacher nothing about its box).
+    fn task_vector<'a>(&self, task: &'a TaskSpec, what: &str) -> Result<Option<&'a [f32]>> {
+        let Some(x) = self.target.get(task) else {
+            return Ok(None);
+        };
         if x.len() != self.space.dim() {
             return Err(self.factory.origin.error(format!(
                 "{what}: the task has {} values, the box {}",
@@ -212,11 +213,13 @@ impl NativeTeacherInstance {
                 self.space.dim()
             )));
         }
-        Ok(x)
+        Ok(Some(x))
     }
 
     fn observe_checked(&mut self, task: &TaskSpec, outcome: &EpisodeOutcome) -> Result<()> {
-        let x = self.task_vector(task, "observe")?;
+        let Some(x) = self.task_vector(task, "observe")? else {
+            return Ok(());
+        };
         let raw = RawOutcome {
             episode_return: outcome.episode_return,
             fractional_success: outcome.fractional_success,
@@ -236,7 +239,9 @@ impl NativeTeacherInstance {
         let Some(f) = self.factory.task_rejected else {
             return Ok(());
         };
-        let x = self.task_vector(task, "task_rejected")?;
+        let Some(x) = self.task_vector(task, "task_rejected")? else {
+            return Ok(());
+        };
         let mut err = RawString::empty();
         let code = f(self.handle, x.as_ptr(), x.len(), &mut err);
         self.factory.call("task_rejected", code, err)
