@@ -129,6 +129,15 @@ pub enum EnvCommand {
         #[arg(long, default_value_t = 0)]
         teacher_seed: u64,
     },
+    /// Drive a TriFinger env with JSON commands on stdin (reset, step, targets, teleport);
+    /// one JSON answer per line on stdout. For the CausalWorld peer test in benches/peers.
+    Drive {
+        /// TriFinger env name, e.g. `trifinger/pushing`.
+        name: String,
+        /// Env config fields as a JSON object, e.g. `{"skip_frame": 3}`.
+        #[arg(long, default_value = "{}")]
+        config: String,
+    },
 }
 
 /// `moc train ...`.
@@ -278,6 +287,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 teacher.as_deref(),
                 teacher_seed,
             )?,
+            EnvCommand::Drive { name, config } => crate::envcmd::drive(&name, &config)?,
         },
         Command::Train(args) => train(args)?,
         Command::Run(args) => return run_manifest(&args),
