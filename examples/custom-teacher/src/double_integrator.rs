@@ -78,6 +78,7 @@ impl DoubleIntegrator {
             goal: Some(BoxSpace::uniform(1, -1.0, 1.0)),
             initial_state: Some(BoxSpace::uniform(1, -1.0, 1.0)),
             episode_length: config.episode_length,
+            task_resample_every: 1,
             layout: None,
         };
         Ok(Self {

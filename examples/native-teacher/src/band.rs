@@ -158,6 +158,7 @@ mod tests {
                 goal: Some(BoxSpace::new(vec![-1.0, 0.0], vec![1.0, 4.0]).unwrap()),
                 initial_state: None,
                 episode_length: 5,
+                task_resample_every: 1,
                 layout: None,
             },
         }

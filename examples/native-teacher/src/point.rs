@@ -78,6 +78,7 @@ impl NativeEnv for PointEnv {
             goal: Some(BoxSpace::uniform(2, -1.0, 1.0)),
             initial_state: Some(BoxSpace::uniform(2, -1.0, 1.0)),
             episode_length: self.config.episode_length,
+            task_resample_every: 1,
             layout: None,
         }
     }

@@ -15,8 +15,8 @@ const EPISODES: u64 = 2;
 /// env and the broken rule. The rules:
 ///
 /// - **spec**: a non-empty observation; a non-empty, bounded action box; goal and initial-state
-///   boxes (where present) non-empty and bounded; a positive episode length; every build
-///   declares the same spec.
+///   boxes (where present) non-empty and bounded; a positive episode length and task resample
+///   period; every build declares the same spec.
 /// - **tasks**: `sample_task` is a function of its RNG, sets exactly the settable parts, inside
 ///   their boxes, and the env accepts what it samples; a reset refuses a part outside its box
 ///   (error naming `task.goal` / `task.initial_state`) and a part the env cannot set; a set
@@ -73,8 +73,11 @@ fn check_spec(spec: &EnvSpec) -> std::result::Result<(), String> {
             ));
         }
     }
-    if spec.episode_length == 0 {
-        return Err("episode_length is 0".into());
+    if spec.episode_length == 0 || spec.task_resample_every == 0 {
+        return Err(format!(
+            "episode_length {} and task_resample_every {} must be positive",
+            spec.episode_length, spec.task_resample_every
+        ));
     }
     Ok(())
 }

@@ -143,8 +143,8 @@ impl EnvFactory {
                 return bad(format!("the {part} box must be non-empty and bounded"));
             }
         }
-        if spec.episode_length == 0 {
-            return bad("episode_length must be positive".into());
+        if spec.episode_length == 0 || spec.task_resample_every == 0 {
+            return bad("episode_length and task_resample_every must be positive".into());
         }
         Ok(spec)
     }
