@@ -13,9 +13,54 @@ use crate::error::MocError;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BoxSpace {
     /// Lower bound of each dimension.
+    #[serde(with = "bounds")]
     pub low: Vec<f32>,
     /// Upper bound of each dimension.
+    #[serde(with = "bounds")]
     pub high: Vec<f32>,
+}
+
+/// Bounds in JSON: finite values as numbers, infinite ones as the strings `"inf"` / `"-inf"`
+/// (JSON has no infinity: serde_json would write `null`, which does not read back, and a spec
+/// with an unbounded observation box could not cross the native ABI or a file).
+mod bounds {
+    use serde::de::Error;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Serialize, Deserialize)]
+    #[serde(untagged)]
+    enum Bound {
+        Finite(f32),
+        Named(String),
+    }
+
+    pub fn serialize<S: Serializer>(v: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        let out: Vec<Bound> = v
+            .iter()
+            .map(|x| match *x {
+                f32::INFINITY => Bound::Named("inf".into()),
+                f32::NEG_INFINITY => Bound::Named("-inf".into()),
+                x => Bound::Finite(x),
+            })
+            .collect();
+        out.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        Vec::<Bound>::deserialize(d)?
+            .into_iter()
+            .map(|b| match b {
+                Bound::Finite(x) => Ok(x),
+                Bound::Named(s) => match s.as_str() {
+                    "inf" | "+inf" => Ok(f32::INFINITY),
+                    "-inf" => Ok(f32::NEG_INFINITY),
+                    other => Err(D::Error::custom(format!(
+                        "bound `{other}`: expected a number, \"inf\" or \"-inf\""
+                    ))),
+                },
+            })
+            .collect()
+    }
 }
 
 impl BoxSpace {
@@ -145,6 +190,16 @@ impl BoxSpace {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn unbounded_boxes_round_trip_through_json() {
+        let b = BoxSpace::new(vec![f32::NEG_INFINITY, -1.5], vec![f32::INFINITY, 2.0]).unwrap();
+        let text = serde_json::to_string(&b).unwrap();
+        assert_eq!(text, r#"{"low":["-inf",-1.5],"high":["inf",2.0]}"#);
+        assert_eq!(serde_json::from_str::<BoxSpace>(&text).unwrap(), b);
+        assert!(serde_json::from_str::<BoxSpace>(r#"{"low":["big"],"high":[1]}"#).is_err());
+        assert!(serde_json::from_str::<BoxSpace>(r#"{"low":[null],"high":[1]}"#).is_err());
+    }
 
     #[test]
     fn rejects_inverted_bounds() {

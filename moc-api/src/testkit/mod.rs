@@ -1,6 +1,21 @@
-//! Test kit for testing modules in isolation, without the simulator: a deterministic fake
-//! environment with a settable task space, a fake agent, and a recording teacher; the
-//! contract checker of teachers is in [`teacher`].
+//! Test kit for testing plugins in isolation, without the host or the simulator.
+//!
+//! - Fakes: a deterministic [`FakeEnv`] with settable start and goal, a [`FakeAgent`] with a
+//!   differentiable [`LinearCritic`], and a [`RecordingTeacher`]. They are registered as
+//!   `testkit/fake-env` and `testkit/fake-agent` (usable in manifests, not listed by
+//!   `moc plugins`).
+//! - Contract checkers, each returning an error that names the broken rule: [`check_env`] (an
+//!   env config), [`check_agent`] (an agent config, on the fake env), [`check_module`] (a
+//!   curriculum module, with Base-RNN weights generated here, gradient included) and
+//!   [`check_teacher`] (a teacher config; the synthetic envs and students are in [`teacher`]).
+
+mod agent;
+mod env;
+mod module;
+
+pub use agent::check_agent;
+pub use env::check_env;
+pub use module::check_module;
 
 use std::sync::{Arc, Mutex};
 
@@ -58,7 +73,7 @@ impl EnvConfig for FakeEnvConfig {
     }
 }
 
-crate::register_plugin!(
+crate::register_test_plugin!(
     Env,
     "testkit/fake-env",
     FakeEnvConfig,
@@ -259,7 +274,7 @@ impl AgentConfig for FakeAgentConfig {
     }
 }
 
-crate::register_plugin!(
+crate::register_test_plugin!(
     Agent,
     "testkit/fake-agent",
     FakeAgentConfig,
