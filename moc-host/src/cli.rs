@@ -130,6 +130,15 @@ pub enum EnvCommand {
         #[arg(long, default_value_t = 0)]
         teacher_seed: u64,
     },
+    /// Drive a TriFinger env with JSON commands on stdin (reset, step, targets, teleport);
+    /// one JSON answer per line on stdout. For the CausalWorld peer test in benches/peers.
+    Drive {
+        /// TriFinger env name, e.g. `trifinger/pushing`.
+        name: String,
+        /// Env config fields as a JSON object, e.g. `{"skip_frame": 3}`.
+        #[arg(long, default_value = "{}")]
+        config: String,
+    },
 }
 
 /// `moc train ...`.
@@ -226,9 +235,24 @@ pub const EXIT_RUNS_FAILED: u8 = 1;
 
 /// Parses the arguments, runs the command, maps every error to one line and exit code 2.
 pub fn main() -> ExitCode {
+    main_with(&[])
+}
+
+/// [`main`] of a user's own binary: every `moc` command, with the built-in plugins and the
+/// user's. Each `link` function (e.g. `my_plugins::link`) is called first, which names its
+/// crate in the binary so the linker keeps the crate's registrations:
+/// `fn main() -> ExitCode { moc_host::cli::main_with(&[my_plugins::link]) }`.
+/// The registrations are checked ([`moc_api::registry::verify`]) before the command runs.
+pub fn main_with(links: &[fn()]) -> ExitCode {
     crate::link_builtin_plugins();
+    for link in links {
+        link();
+    }
     let cli = Cli::parse();
-    match run(cli) {
+    let result = moc_api::registry::verify()
+        .map_err(anyhow::Error::new)
+        .and_then(|()| run(cli));
+    match result {
         Ok(code) => code,
         Err(e) => {
             eprintln!("moc: error: {}", one_line(&e));
@@ -275,6 +299,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 teacher.as_deref(),
                 teacher_seed,
             )?,
+            EnvCommand::Drive { name, config } => crate::envcmd::drive(&name, &config)?,
         },
         Command::Train(args) => train(args)?,
         Command::Run(args) => return run_manifest(&args),
@@ -437,7 +462,11 @@ fn slurm_command(args: SlurmArgs, plugins: Vec<PathBuf>) -> anyhow::Result<()> {
 }
 
 fn print_plugins(json: bool) -> anyhow::Result<()> {
-    let plugins = moc_api::registry::plugins();
+    // Test fakes (`register_test_plugin!`) stay usable by name but are not listed.
+    let plugins: Vec<_> = moc_api::registry::plugins()
+        .into_iter()
+        .filter(|p| !p.test_only)
+        .collect();
     if json {
         let list: Vec<serde_json::Value> = plugins
             .iter()

@@ -1,4 +1,6 @@
-//! `moc env describe` and `moc env bench`: an env's spec as JSON, and its single-core speed.
+//! `moc env describe`, `moc env bench`, `moc env trace` and `moc env drive`: an env's spec as
+//! JSON, its single-core speed, a bit-exact JSON trace of seeded random steps, and a TriFinger
+//! env driven by JSON commands (the CausalWorld peer test).
 
 use std::time::Instant;
 
@@ -183,7 +185,7 @@ pub fn trace(request: &TraceRequest, out: &mut dyn std::io::Write) -> anyhow::Re
         let mut rejected = vec![];
         let (task, obs) = loop {
             let task = match teacher.as_mut() {
-                Some(t) if rejected.len() < MAX_REJECTIONS => t.propose(),
+                Some(t) if rejected.len() < MAX_REJECTIONS => t.try_propose()?,
                 _ => TaskSpec::default(),
             };
             match env.reset(episode_seed, &task) {
@@ -281,5 +283,15 @@ pub fn cli_trace(
     let mut out = std::io::BufWriter::new(stdout.lock());
     trace(&request, &mut out)?;
     std::io::Write::flush(&mut out)?;
+    Ok(())
+}
+
+/// Runs the TriFinger drive protocol (`moc_envs::trifinger::drive`) on stdin and stdout for env
+/// `name` with config fields `config` (a JSON object).
+pub fn drive(name: &str, config: &str) -> anyhow::Result<()> {
+    let config: Value =
+        serde_json::from_str(config).with_context(|| format!("--config is not JSON: {config}"))?;
+    let stdin = std::io::stdin();
+    moc_envs::trifinger::drive::run(name, &config, stdin.lock(), std::io::stdout().lock())?;
     Ok(())
 }
