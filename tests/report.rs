@@ -146,7 +146,10 @@ fn fake_sweep_statistics_match_the_runs_own_numbers() {
         let slow = finals(&out, task, "slow", 4, 2);
         let table = &doc["per_task"][task]["fractional_success"];
         // One metric per table: on the fake env the metrics differ (a wrong merge fails).
-        assert_eq!(table["stands_for"], serde_json::json!(["fractional_success"]));
+        assert_eq!(
+            table["stands_for"],
+            serde_json::json!(["fractional_success"])
+        );
         // The scores are the runs' last evaluations, by seed.
         let scores: Vec<f64> =
             serde_json::from_value(table["methods"]["slow"]["scores"].clone()).unwrap();
@@ -155,7 +158,10 @@ fn fake_sweep_statistics_match_the_runs_own_numbers() {
         let p = triple(&table["methods"]["slow"]["probability_of_improvement"]);
         let expected = pairs(&slow, &plain);
         assert!((p[0] - expected).abs() < 1e-12, "{p:?} vs {expected}");
-        assert!(expected < 0.2, "the slow controller is worse: {slow:?} vs {plain:?}");
+        assert!(
+            expected < 0.2,
+            "the slow controller is worse: {slow:?} vs {plain:?}"
+        );
         assert!(p[1] <= p[0] && p[0] <= p[2]);
         assert!(table["methods"]["plain"]["probability_of_improvement"].is_null());
         // Mean and IQM points are the scores' (4 seeds: IQM = mean of the middle two).
@@ -169,7 +175,10 @@ fn fake_sweep_statistics_match_the_runs_own_numbers() {
         for m in ["plain", "slow", "mid"] {
             for key in ["iqm", "mean"] {
                 let e = triple(&table["methods"][m][key]);
-                assert!(0.0 <= e[1] && e[1] <= e[0] && e[0] <= e[2] && e[2] <= 1.0, "{m} {e:?}");
+                assert!(
+                    0.0 <= e[1] && e[1] <= e[0] && e[0] <= e[2] && e[2] <= 1.0,
+                    "{m} {e:?}"
+                );
             }
         }
         // Welch's difference is slow's mean minus plain's.
@@ -179,7 +188,10 @@ fn fake_sweep_statistics_match_the_runs_own_numbers() {
         assert!((diff - want).abs() < 1e-12, "{w}");
         // Every metric has its own table on the fake env.
         let keys: Vec<&String> = doc["per_task"][task].as_object().unwrap().keys().collect();
-        assert_eq!(keys, ["auc", "fractional_success", "reward", "success_rate"]);
+        assert_eq!(
+            keys,
+            ["auc", "fractional_success", "reward", "success_rate"]
+        );
     }
     // Over tasks: P is the mean of the per-task pair counts; the matrices are runs x tasks.
     let agg = &doc["metrics"]["fractional_success"];
@@ -189,7 +201,12 @@ fn fake_sweep_statistics_match_the_runs_own_numbers() {
     assert!(matrix.iter().all(|r| r.len() == 2));
     let expected = TASKS
         .iter()
-        .map(|t| pairs(&finals(&out, t, "slow", 4, 2), &finals(&out, t, "plain", 4, 2)))
+        .map(|t| {
+            pairs(
+                &finals(&out, t, "slow", 4, 2),
+                &finals(&out, t, "plain", 4, 2),
+            )
+        })
         .sum::<f64>()
         / 2.0;
     let p = triple(&agg["moc"]["slow"]["probability_of_improvement"]);
@@ -205,7 +222,8 @@ fn fake_sweep_statistics_match_the_runs_own_numbers() {
     // The profile is a decreasing run fraction over the metric's range.
     let taus: Vec<f64> = serde_json::from_value(agg["taus"].clone()).unwrap();
     assert_eq!((taus[0], *taus.last().unwrap()), (0.0, 1.0));
-    let prof: Vec<[f64; 3]> = serde_json::from_value(agg["moc"]["plain"]["profile"].clone()).unwrap();
+    let prof: Vec<[f64; 3]> =
+        serde_json::from_value(agg["moc"]["plain"]["profile"].clone()).unwrap();
     assert!(prof.windows(2).all(|w| w[1][0] <= w[0][0]));
     let above_half = all.iter().filter(|&&v| v > 0.5).count() as f64 / 8.0;
     assert!((prof[25][0] - above_half).abs() < 1e-12, "tau = 0.5");
@@ -214,7 +232,10 @@ fn fake_sweep_statistics_match_the_runs_own_numbers() {
     // every seed at each evaluation.
     for task in TASKS {
         for s in 0..4 {
-            let id = format!("{}__plain__s{s}", moc_host::runner::manifest::sanitize(task));
+            let id = format!(
+                "{}__plain__s{s}",
+                moc_host::runner::manifest::sanitize(task)
+            );
             let r = rows(&out, &id);
             assert_eq!(r[0][0], 0.0, "{id}: first evaluation at env step 0");
             assert_eq!(r.last().unwrap()[0], 2000.0);
@@ -259,6 +280,18 @@ fn fake_sweep_statistics_match_the_runs_own_numbers() {
     assert!(md.contains("| plain | 4/4 |"), "{md}");
     assert!(md.contains("- (reference)"), "{md}");
     assert!(md.contains("P(method > plain)"), "{md}");
+    // In words: the slow controller loses to the reference (every P interval above is checked
+    // below 0.2 by pair counts), on every aggregated metric.
+    assert!(md.contains("## Against the reference"), "{md}");
+    assert!(
+        md.contains("On final fractional success over all tasks (P(method > plain)"),
+        "{md}"
+    );
+    assert!(md.contains("- **slow loses to plain**: P = "), "{md}");
+    assert!(
+        !md.contains("plain loses to plain") && !md.contains("**slow beats"),
+        "{md}"
+    );
     for f in [
         "profiles.png",
         "profiles.svg",
@@ -291,14 +324,20 @@ fn point_maze_shows_its_identical_columns_once_and_its_curves_from_zero() {
             let curve = doc["curves"][task]["fractional_success"]["methods"][m]
                 .as_array()
                 .unwrap();
-            assert_eq!(curve[0][0], 0.0, "{task} {m}: the curve starts at env step 0");
+            assert_eq!(
+                curve[0][0], 0.0,
+                "{task} {m}: the curve starts at env step 0"
+            );
             assert_eq!(curve.last().unwrap()[0], 3072.0);
         }
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     let heading = "### `point-maze#0`: final fractional success = final success rate = final episode reward\n";
     assert_eq!(md.matches(heading).count(), 1, "{md}");
-    assert!(!md.contains("### `point-maze#0`: final success rate"), "{md}");
+    assert!(
+        !md.contains("### `point-maze#0`: final success rate"),
+        "{md}"
+    );
     // Over both tasks the three are still one number (sparse reward on both).
     assert_eq!(
         doc["metrics"]["fractional_success"]["stands_for"],
@@ -312,7 +351,11 @@ fn point_maze_shows_its_identical_columns_once_and_its_curves_from_zero() {
             .unwrap();
         assert_eq!(grid.steps, 3072);
         assert_eq!(grid.layers[0].total(), 3072);
-        assert_eq!(grid.layers[0].outside, [0, 0, 0], "the agent stays in the maze");
+        assert_eq!(
+            grid.layers[0].outside,
+            [0, 0, 0],
+            "the agent stays in the maze"
+        );
     }
     assert!(out.join("plots/point-maze-0-ppo-visits.png").exists());
     assert!(out.join("plots/point-maze-1-random-subgoals.png").exists());
@@ -352,7 +395,8 @@ fn compare_with_rliable(report: &Path) {
         );
         return;
     };
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/rliable/rliable_estimates.py");
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/rliable/rliable_estimates.py");
     let o = Command::new(&py)
         .arg(&script)
         .arg(report)
@@ -373,7 +417,11 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 
 fn moc(args: &[&std::ffi::OsStr]) -> std::process::Output {
     let bin = moc_integration_tests::moc_bin();
-    assert!(bin.exists(), "{} missing: cargo build --workspace first", bin.display());
+    assert!(
+        bin.exists(),
+        "{} missing: cargo build --workspace first",
+        bin.display()
+    );
     Command::new(&bin).args(args).output().unwrap()
 }
 
@@ -441,8 +489,14 @@ than = ["plain"]
     );
     let md = std::fs::read_to_string(&page).unwrap();
     assert!(md.contains("Budgets: 2,000 env steps"), "{md}");
-    assert!(md.contains("| 1 | **holds** | P(plain > slow) = 1.000 ["), "{md}");
-    assert!(md.contains("| 2 | **does not hold** | P(slow > plain) = 0.000 ["), "{md}");
+    assert!(
+        md.contains("| 1 | **holds** | P(plain > slow) = 1.000 ["),
+        "{md}"
+    );
+    assert!(
+        md.contains("| 2 | **does not hold** | P(slow > plain) = 0.000 ["),
+        "{md}"
+    );
     assert!(md.contains("method `goal-gan` is not in the sweep"), "{md}");
     assert!(md.contains("IQM of final fractional success = "), "{md}");
     // Provenance: the commit (or unknown), the machine's cores, the sweep's wall time.
@@ -465,14 +519,25 @@ than = ["plain"]
     }
     assert!(!figs.join("claim-4.png").exists());
     // The summary tables are on the page too.
-    assert!(md.contains("### All tasks: final fractional success"), "{md}");
+    assert!(
+        md.contains("### All tasks: final fractional success"),
+        "{md}"
+    );
 
     // --claims needs --results; a bad claims file is one line naming it, and writes nothing.
-    let o = moc(&["report".as_ref(), out.as_os_str(), "--claims".as_ref(), claims.as_os_str()]);
+    let o = moc(&[
+        "report".as_ref(),
+        out.as_os_str(),
+        "--claims".as_ref(),
+        claims.as_os_str(),
+    ]);
     assert_eq!(o.status.code(), Some(2));
     let bad = write(tmp.path(), "bad.toml", "[[claims]]\nid = \"1\"\n");
     let page2 = tmp.path().join("other.md");
-    let before = std::fs::metadata(out.join("report.md")).unwrap().modified().unwrap();
+    let before = std::fs::metadata(out.join("report.md"))
+        .unwrap()
+        .modified()
+        .unwrap();
     let o = moc(&[
         "report".as_ref(),
         out.as_os_str(),
@@ -487,7 +552,10 @@ than = ["plain"]
     assert!(stderr.contains("bad.toml"), "{stderr}");
     assert!(!page2.exists());
     assert_eq!(
-        std::fs::metadata(out.join("report.md")).unwrap().modified().unwrap(),
+        std::fs::metadata(out.join("report.md"))
+            .unwrap()
+            .modified()
+            .unwrap(),
         before
     );
 }
@@ -500,10 +568,16 @@ fn the_report_is_deterministic_and_json_is_written_only_when_asked() {
     let json = std::fs::read_to_string(out.join("report.json")).unwrap();
     std::fs::remove_file(out.join("report.json")).unwrap();
     moc_host::report::write_report(&out, &[]).unwrap();
-    assert_eq!(std::fs::read_to_string(out.join("report.md")).unwrap(), first);
+    assert_eq!(
+        std::fs::read_to_string(out.join("report.md")).unwrap(),
+        first
+    );
     assert!(!out.join("report.json").exists());
     let o = moc(&["report".as_ref(), out.as_os_str(), "--json".as_ref()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(std::fs::read_to_string(out.join("report.json")).unwrap(), json);
+    assert_eq!(
+        std::fs::read_to_string(out.join("report.json")).unwrap(),
+        json
+    );
     let _: BTreeMap<String, Value> = serde_json::from_str(&json).unwrap();
 }

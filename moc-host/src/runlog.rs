@@ -22,9 +22,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use moc_api::env::SnapshotRole;
-use moc_api::{
-    EnvSpec, Environment, EpisodeOutcome, EpisodePlan, LearnStats, StateSnapshot, Step,
-};
+use moc_api::{EnvSpec, Environment, EpisodeOutcome, EpisodePlan, LearnStats, StateSnapshot, Step};
 use serde::{Deserialize, Serialize};
 use syntaxdot_summary::SummaryWriter;
 
@@ -764,13 +762,21 @@ mod tests {
         // Resumed at the checkpoint (files cut back, grid from the checkpoint) and driven
         // through the same steps: the same grid, in the file too.
         let mut env2 = moc_api::testkit::FakeEnv::new(Default::default()).unwrap();
-        drive(&mut RunLog::open(tempfile::tempdir().unwrap().path(), None, sampling).unwrap(), &mut env2, 0, 250);
+        drive(
+            &mut RunLog::open(tempfile::tempdir().unwrap().path(), None, sampling).unwrap(),
+            &mut env2,
+            0,
+            250,
+        );
         let mut resumed = RunLog::open(dir.path(), Some(&at), sampling).unwrap();
         drive(&mut resumed, &mut env2, 250, 600);
         assert_eq!(resumed.sync().unwrap().grid.unwrap(), grid);
         assert_eq!(read_visit_grid(&path).unwrap().unwrap(), grid);
         // A checkpoint from before grids: the grid says where it started counting.
-        let old = LogPosition { grid: None, ..at.clone() };
+        let old = LogPosition {
+            grid: None,
+            ..at.clone()
+        };
         let mut late = RunLog::open(dir.path(), Some(&old), sampling).unwrap();
         drive(&mut late, &mut env2, 250, 260);
         let g = late.sync().unwrap().grid.unwrap();
@@ -791,7 +797,11 @@ mod tests {
         assert_eq!(g.cell(-1.0, 0.0), Some(0));
         assert_eq!(g.cell(-0.49, 0.0), Some(1));
         assert_eq!(g.cell(-1.0, 1.0), Some(4), "row iy = 1");
-        assert_eq!(g.cell(1.0, 4.0), Some(15), "the upper edge is in the last cell");
+        assert_eq!(
+            g.cell(1.0, 4.0),
+            Some(15),
+            "the upper edge is in the last cell"
+        );
         assert_eq!(g.cell(1.01, 0.0), None);
         assert_eq!(g.cell(0.0, -0.1), None);
         let phases: Vec<usize> = [1, 200, 201, 400, 401, 600, 700]
@@ -829,7 +839,10 @@ mod tests {
         )
         .unwrap();
         let err = format!("{:#}", read_visit_grid(&grid).unwrap_err());
-        assert!(err.contains("visits-grid.json") && err.contains("2 counts"), "{err}");
+        assert!(
+            err.contains("visits-grid.json") && err.contains("2 counts"),
+            "{err}"
+        );
         assert!(
             read_metrics(&dir.path().join("none.csv"))
                 .unwrap()

@@ -353,7 +353,11 @@ fn curves(merged: &Merged, task: &str, settings: &Settings) -> Vec<CurveGroup> {
         .values()
         .filter(|r| r.plan.task == task && r.finished())
         .collect();
-    let per_eval = [Metric::FractionalSuccess, Metric::SuccessRate, Metric::Reward];
+    let per_eval = [
+        Metric::FractionalSuccess,
+        Metric::SuccessRate,
+        Metric::Reward,
+    ];
     let groups = group_identical(&per_eval, |m| {
         runs.iter()
             .flat_map(|r| r.rows.iter().filter_map(move |row| m.of_row(row)))

@@ -166,7 +166,9 @@ pub fn read_claims_file(path: &Path) -> anyhow::Result<ClaimsFile> {
             ),
         }
         if let Some(j) = file.claims[..i].iter().position(|d| d.id == c.id) {
-            anyhow::bail!("{at}: the id is also claims[{j}]'s (ids name the figures: make them unique)");
+            anyhow::bail!(
+                "{at}: the id is also claims[{j}]'s (ids name the figures: make them unique)"
+            );
         }
     }
     Ok(file)

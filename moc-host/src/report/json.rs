@@ -40,11 +40,7 @@ fn triple(e: &Estimate) -> Value {
 
 /// A finite number, or `null`.
 fn num(x: f64) -> Value {
-    if x.is_finite() {
-        json!(x)
-    } else {
-        Value::Null
-    }
+    if x.is_finite() { json!(x) } else { Value::Null }
 }
 
 /// The JSON document of an analysis of sweep `name`.
@@ -140,7 +136,12 @@ pub fn to_json(name: &str, a: &Analysis, settings: &Settings) -> Value {
                         .points
                         .iter()
                         .map(|p| {
-                            json!([p.env_steps, p.estimate.point, p.estimate.low, p.estimate.high])
+                            json!([
+                                p.env_steps,
+                                p.estimate.point,
+                                p.estimate.low,
+                                p.estimate.high
+                            ])
                         })
                         .collect();
                     (m.method.clone(), Value::Array(pts))

@@ -417,6 +417,10 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
         }
         Err(e) => errors.push(format!("{name}: {e}")),
     };
+    let verdicts = tables::against_reference(analysis);
+    if !verdicts.is_empty() {
+        let _ = writeln!(md, "## Against the reference\n\n{verdicts}");
+    }
     if sweep.tasks.len() > 1 {
         let _ = writeln!(md, "## All tasks\n");
         md.push_str(&tables::aggregate_tables(analysis, "###"));
@@ -443,7 +447,11 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
     for t in &analysis.per_task {
         let task = &t.task;
         let _ = writeln!(md, "## Task `{task}`\n");
-        md.push_str(&tables::task_tables(t, analysis.reference.as_deref(), "###"));
+        md.push_str(&tables::task_tables(
+            t,
+            analysis.reference.as_deref(),
+            "###",
+        ));
         let points: Vec<String> = sweep
             .methods
             .iter()
@@ -479,7 +487,13 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
             "### Learning curves\n\nIQM over the finished seeds at every evaluation (the first at \
              env step 0, before training), with 95% bootstrap bands.\n"
         );
-        figure(&mut md, &mut plot_errors, &name, &format!("learning curves of {task}"), r);
+        figure(
+            &mut md,
+            &mut plot_errors,
+            &name,
+            &format!("learning curves of {task}"),
+            r,
+        );
         let layout = merged
             .runs
             .values()
@@ -526,7 +540,13 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
                     &layout,
                     &grid,
                 );
-                figure(&mut heat, &mut plot_errors, &name, &format!("state visits of {m}"), r);
+                figure(
+                    &mut heat,
+                    &mut plot_errors,
+                    &name,
+                    &format!("state visits of {m}"),
+                    r,
+                );
             }
             let episodes: Vec<&VisitLine> = runs
                 .iter()
@@ -548,7 +568,13 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
                     &layout,
                     &episodes,
                 );
-                figure(&mut goals, &mut plot_errors, &name, &format!("subgoals of {m}"), r);
+                figure(
+                    &mut goals,
+                    &mut plot_errors,
+                    &name,
+                    &format!("subgoals of {m}"),
+                    r,
+                );
             }
         }
         if !heat.is_empty() || !no_grid.is_empty() {

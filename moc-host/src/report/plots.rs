@@ -235,7 +235,11 @@ pub fn profiles(
     colors: &dyn Fn(&str) -> RGBColor,
 ) -> PlotResult {
     let panels = groups.len().max(1) as u32;
-    save!(out, (560 * panels, 500), draw_profiles(tasks, groups, colors))
+    save!(
+        out,
+        (560 * panels, 500),
+        draw_profiles(tasks, groups, colors)
+    )
 }
 
 fn draw_profiles<DB: DrawingBackend>(
@@ -411,7 +415,10 @@ fn draw_heat<DB: DrawingBackend>(
     let areas = maps.split_evenly((rows, 2));
     let (xr, yr) = ranges(layout);
     // One log colour scale for every panel, so they compare.
-    let positive = panels.iter().flat_map(|p| p.shares.iter().copied()).filter(|&v| v > 0.0);
+    let positive = panels
+        .iter()
+        .flat_map(|p| p.shares.iter().copied())
+        .filter(|&v| v > 0.0);
     let (lo, hi) = positive.fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
     let (llo, lhi) = if lo.is_finite() && hi > lo {
         (lo.log10(), hi.log10())
@@ -495,12 +502,7 @@ fn time_color(v: f64) -> RGBColor {
 }
 
 /// The planned goals (first two coordinates) of the sampled episodes, coloured by env steps.
-pub fn subgoals(
-    out: PlotOut,
-    title: &str,
-    layout: &Layout,
-    visits: &[&VisitLine],
-) -> PlotResult {
+pub fn subgoals(out: PlotOut, title: &str, layout: &Layout, visits: &[&VisitLine]) -> PlotResult {
     let t_max = visits.iter().map(|v| v.t).max().unwrap_or(1).max(1) as f64;
     let pts: Vec<(f64, f64, f64)> = visits
         .iter()
@@ -509,11 +511,7 @@ pub fn subgoals(
             (g.len() >= 2).then(|| (g[0] as f64, g[1] as f64, v.t as f64 / t_max))
         })
         .collect();
-    save!(
-        out,
-        (720, 600),
-        draw_subgoals(title, layout, &pts, t_max)
-    )
+    save!(out, (720, 600), draw_subgoals(title, layout, &pts, t_max))
 }
 
 fn draw_subgoals<DB: DrawingBackend>(
@@ -598,13 +596,13 @@ pub struct IntervalPanel {
 
 /// A claim's figure: its verdict as the title, its text under it, then the panels side by
 /// side.
-pub fn claim_figure(
-    out: PlotOut,
-    title: &str,
-    text: &str,
-    panels: &[IntervalPanel],
-) -> PlotResult {
-    let rows = panels.iter().map(|p| p.rows.len()).max().unwrap_or(1).max(1) as u32;
+pub fn claim_figure(out: PlotOut, title: &str, text: &str, panels: &[IntervalPanel]) -> PlotResult {
+    let rows = panels
+        .iter()
+        .map(|p| p.rows.len())
+        .max()
+        .unwrap_or(1)
+        .max(1) as u32;
     let lines = wrap(text, 110).len() as u32;
     save!(
         out,
@@ -654,10 +652,7 @@ fn draw_claim<DB: DrawingBackend>(
                     return String::new();
                 }
                 // Row 0 at the top.
-                labels
-                    .get(n - 1 - i as usize)
-                    .cloned()
-                    .unwrap_or_default()
+                labels.get(n - 1 - i as usize).cloned().unwrap_or_default()
             })
             .draw())?;
         if let Some((x, label)) = &p.line {
@@ -685,11 +680,7 @@ fn draw_claim<DB: DrawingBackend>(
                     c.stroke_width(2),
                 ))))?;
             }
-            e(chart.draw_series(std::iter::once(Circle::new(
-                (est.point, y),
-                5,
-                c.filled(),
-            ))))?;
+            e(chart.draw_series(std::iter::once(Circle::new((est.point, y), 5, c.filled()))))?;
         }
         if p.line.is_some() {
             e(chart

@@ -60,8 +60,17 @@ pub fn judge_claim(claim: &Claim, merged: &Merged, settings: &Settings) -> Claim
             );
         }
     }
+    // A claim names a task by its sweep label (`point-maze#1`) or by its env type, which
+    // stands for every task of that type (`point-maze` for `point-maze#0` and `#1`).
+    let mut claim = claim.clone();
+    let mut tasks: Vec<String> = vec![];
     for t in &claim.tasks {
-        if !sweep.tasks.contains(t) {
+        let matching: Vec<&String> = sweep
+            .tasks
+            .iter()
+            .filter(|label| *label == t || label.split_once('#').is_some_and(|(ty, _)| ty == t))
+            .collect();
+        if matching.is_empty() {
             return ClaimOutcome::NotJudged(
                 claim.clone(),
                 format!(
@@ -70,14 +79,20 @@ pub fn judge_claim(claim: &Claim, merged: &Merged, settings: &Settings) -> Claim
                 ),
             );
         }
+        for label in matching {
+            if !tasks.contains(label) {
+                tasks.push(label.clone());
+            }
+        }
     }
+    claim.tasks = tasks;
     let lookup = |m: &str, t: &str, metric| {
         let s = analysis::scores(merged, t, m, metric);
         (!s.is_empty()).then_some(s)
     };
-    match claims::judge(claim, &sweep.tasks, &lookup, &settings.points) {
+    match claims::judge(&claim, &sweep.tasks, &lookup, &settings.points) {
         Ok(j) => ClaimOutcome::Judged(j),
-        Err(e) => ClaimOutcome::NotJudged(claim.clone(), format!("{e:#}")),
+        Err(e) => ClaimOutcome::NotJudged(claim, format!("{e:#}")),
     }
 }
 
@@ -486,7 +501,8 @@ pub fn write_results(input: &ResultsInput, page: &Path) -> anyhow::Result<Vec<Cl
                     );
                     let name = format!("claim-{}", file_stem(&c.id));
                     let title = format!("Claim {}: {}", c.id, j.verdict.label());
-                    let text = format!("{} ({} on {})", c.text, c.metric.name(), j.tasks.join(", "));
+                    let text =
+                        format!("{} ({} on {})", c.text, c.metric.name(), j.tasks.join(", "));
                     match plots::claim_figure(
                         png(&fig_dir, &name),
                         &title,
@@ -507,9 +523,15 @@ pub fn write_results(input: &ResultsInput, page: &Path) -> anyhow::Result<Vec<Cl
     }
 
     let _ = writeln!(md, "## Summary over all tasks\n\n{}\n", tables::LEGEND);
+    md.push_str(&tables::against_reference(a));
     md.push_str(&tables::aggregate_tables(a, "###"));
     if !a.aggregate.is_empty() {
-        match plots::profiles(png(&fig_dir, "profiles"), a.tasks.len(), &a.aggregate, &colors) {
+        match plots::profiles(
+            png(&fig_dir, "profiles"),
+            a.tasks.len(),
+            &a.aggregate,
+            &colors,
+        ) {
             Ok(()) => {
                 let _ = writeln!(
                     md,

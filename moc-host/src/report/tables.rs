@@ -140,11 +140,63 @@ pub fn aggregate_tables(a: &Analysis, heading: &str) -> String {
     md
 }
 
+/// In words, each method against the reference over all tasks, decided by the interval of
+/// P(method > reference): it wins when the interval lies above 0.5, loses when it lies below,
+/// and no difference is shown otherwise. One paragraph per aggregated metric group; empty
+/// without a reference.
+pub fn against_reference(a: &Analysis) -> String {
+    let mut md = String::new();
+    for g in &a.aggregate {
+        let Some(reference) = g.reference.as_deref() else {
+            continue;
+        };
+        let Some(ref_row) = g.methods.iter().find(|m| m.method == reference) else {
+            continue;
+        };
+        let bounded = g.group.lead().range().is_some();
+        let digits = digits_for(
+            bounded,
+            g.methods
+                .iter()
+                .flat_map(|m| m.matrix.iter().flatten().copied()),
+        );
+        let _ = writeln!(
+            md,
+            "On {} over all tasks (P(method > {reference}) with its 95% CI; IQM against              {reference}'s {}):
+",
+            g.group.title(),
+            fmt_estimate(&ref_row.iqm, digits)
+        );
+        for m in &g.methods {
+            let Some(p) = &m.improvement else {
+                continue;
+            };
+            let verdict = if p.low > 0.5 {
+                format!("**{} beats {reference}**", m.method)
+            } else if p.high < 0.5 {
+                format!("**{} loses to {reference}**", m.method)
+            } else {
+                format!("{} is not distinguishable from {reference}", m.method)
+            };
+            let _ = writeln!(
+                md,
+                "- {verdict}: P = {}, IQM {}",
+                fmt_estimate(p, 2),
+                fmt_estimate(&m.iqm, digits)
+            );
+        }
+        md.push('\n');
+    }
+    md
+}
+
 fn aggregate_table(g: &AggregateGroup, tasks: usize) -> String {
     let bounded = g.group.lead().range().is_some();
     let digits = digits_for(
         bounded,
-        g.methods.iter().flat_map(|m| m.matrix.iter().flatten().copied()),
+        g.methods
+            .iter()
+            .flat_map(|m| m.matrix.iter().flatten().copied()),
     );
     let mut md = String::new();
     let poi = g
