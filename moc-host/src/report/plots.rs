@@ -148,7 +148,7 @@ pub fn curves(
     colors: &dyn Fn(&str) -> RGBColor,
 ) -> PlotResult {
     let panels = groups.len().max(1) as u32;
-    save!(out, (560 * panels, 500), draw_curves(task, groups, colors))
+    save!(out, (640 * panels, 500), draw_curves(task, groups, colors))
 }
 
 fn draw_curves<DB: DrawingBackend>(
@@ -160,7 +160,7 @@ fn draw_curves<DB: DrawingBackend>(
     e(root.fill(&WHITE))?;
     let root = e(root.titled(
         &format!("{task}: learning curves (IQM over seeds, 95% bootstrap CI)"),
-        ("sans-serif", 22),
+        ("sans-serif", 20),
     ))?;
     let areas = root.split_evenly((1, groups.len().max(1)));
     for (area, g) in areas.iter().zip(groups) {
@@ -470,6 +470,7 @@ fn draw_heat<DB: DrawingBackend>(
         .disable_mesh()
         .disable_x_axis()
         .y_labels(6)
+        .y_label_style(("sans-serif", 13))
         .y_label_formatter(&|v| format_share(10f64.powf(*v)))
         .draw())?;
     let steps = 64;

@@ -408,11 +408,12 @@ pub fn write_results(input: &ResultsInput, page: &Path) -> anyhow::Result<Vec<Cl
         .unwrap_or_default();
     let _ = writeln!(
         md,
-        "Written by `moc report {}{claims_arg} --results {}`; regenerate the runs and this page \
-         with `moc run MANIFEST --out {} && moc report ...` (the same arguments).\n",
-        dirs.join(" --merge "),
-        page.display(),
-        dirs[0]
+        "Written by `moc report {dirs}{claims_arg} --results {page}`. To regenerate the runs \
+         and this page: `moc run {manifest} --out NEW_DIR && moc report NEW_DIR{claims_arg} \
+         --results {page}` (`{manifest}` is the sweep's manifest as it read it).\n",
+        dirs = dirs.join(" --merge "),
+        page = page.display(),
+        manifest = Path::new(&dirs[0]).join("manifest.toml").display(),
     );
     if let Some(notes) = input.notes {
         let _ = writeln!(md, "{}\n", notes.trim());

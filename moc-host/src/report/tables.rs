@@ -162,8 +162,8 @@ pub fn against_reference(a: &Analysis) -> String {
         );
         let _ = writeln!(
             md,
-            "On {} over all tasks (P(method > {reference}) with its 95% CI; IQM against              {reference}'s {}):
-",
+            "On {} over all tasks (P(method > {reference}) with its 95% CI; IQM against \
+             {reference}'s {}):\n",
             g.group.title(),
             fmt_estimate(&ref_row.iqm, digits)
         );
