@@ -110,6 +110,41 @@ fn moc(args: &[&str]) -> std::process::Output {
 }
 
 #[test]
+fn task_budgets_override_the_budget_of_their_task_only() {
+    setup();
+    let text = manifest_text(4000, 1000).replace(
+        "tasks = [\"testkit/fake-env\"]",
+        "tasks = [\"testkit/fake-env\", { type = \"testkit/fake-env\", success_radius = 0.3 }]\n\
+         task_budgets = { \"testkit/fake-env#1\" = 2500 }",
+    );
+    let m = manifest::parse("m.toml", &text, Path::new(".")).unwrap();
+    let again = manifest::parse("again.toml", &m.to_toml(), Path::new(".")).unwrap();
+    assert_eq!(m, again, "task_budgets survive the canonical TOML");
+    let budgets: BTreeMap<String, u64> = m
+        .expand()
+        .runs
+        .iter()
+        .map(|r| (r.task.clone(), r.budget))
+        .collect();
+    assert_eq!(
+        budgets,
+        BTreeMap::from([
+            ("testkit/fake-env#0".to_string(), 4000),
+            ("testkit/fake-env#1".to_string(), 2500)
+        ])
+    );
+    let bad = text.replace("fake-env#1\" = 2500", "fake-env\" = 2500");
+    let err = manifest::parse("m.toml", &bad, Path::new("."))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("task_budgets.\"testkit/fake-env\"")
+            && err.contains("tasks: testkit/fake-env#0, testkit/fake-env#1"),
+        "{err}"
+    );
+}
+
+#[test]
 fn manifest_round_trips() {
     setup();
     let text = manifest_text(4000, 1000)

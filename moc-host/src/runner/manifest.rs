@@ -42,6 +42,9 @@ pub struct Task {
     pub label: String,
     /// Env config with `type`.
     pub env: Value,
+    /// This task's env steps per run, when `task_budgets` overrides the manifest's `budget`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub budget: Option<u64>,
 }
 
 /// A distribution of one randomly searched hyper-parameter.
@@ -222,6 +225,9 @@ struct ManifestFile {
     name: String,
     seeds: Seeds,
     budget: Positive,
+    /// Task label -> env steps, overriding `budget` for that task.
+    #[serde(default)]
+    task_budgets: BTreeMap<String, Positive>,
     n_envs: Option<Positive>,
     eval: Option<EvalFile>,
     checkpoint_every: Option<Positive>,
@@ -549,7 +555,11 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
         let env = t.0;
         ctx.check_plugin(&format!("tasks[{i}]"), PluginKind::Env, &env, "")?;
         let label = env["type"].as_str().unwrap_or_default().to_string();
-        tasks.push(Task { label, env });
+        tasks.push(Task {
+            label,
+            env,
+            budget: None,
+        });
     }
     let mut counts: BTreeMap<String, usize> = BTreeMap::new();
     for t in &tasks {
@@ -562,6 +572,17 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
             t.label = format!("{}#{k}", t.label);
             *k += 1;
         }
+    }
+
+    for (label, steps) in &raw.task_budgets {
+        let Some(task) = tasks.iter_mut().find(|t| &t.label == label) else {
+            let labels: Vec<&str> = tasks.iter().map(|t| t.label.as_str()).collect();
+            return Err(ctx.err(
+                format!("task_budgets.{label:?}"),
+                format!("no task `{label}` (tasks: {})", labels.join(", ")),
+            ));
+        };
+        task.budget = Some(steps.0);
     }
 
     let agent = raw.agent.0;
@@ -994,7 +1015,7 @@ impl Manifest {
                             agent: agent.clone(),
                             curriculum: curriculum.clone(),
                             teacher: teacher.clone(),
-                            budget: self.budget,
+                            budget: task.budget.unwrap_or(self.budget),
                             n_envs: self.n_envs,
                             eval_every: self.eval_every,
                             eval_episodes: self.eval_episodes,
@@ -1021,6 +1042,14 @@ impl Manifest {
         root.insert("name".into(), self.name.clone().into());
         root.insert("seeds".into(), self.seeds.clone().into());
         root.insert("budget".into(), self.budget.into());
+        let task_budgets: Map<String, Value> = self
+            .tasks
+            .iter()
+            .filter_map(|t| Some((t.label.clone(), t.budget?.into())))
+            .collect();
+        if !task_budgets.is_empty() {
+            root.insert("task_budgets".into(), task_budgets.into());
+        }
         root.insert("n_envs".into(), self.n_envs.into());
         root.insert("checkpoint_every".into(), self.checkpoint_every.into());
         if let Some(r) = &self.reference {
