@@ -581,3 +581,25 @@ fn the_report_is_deterministic_and_json_is_written_only_when_asked() {
     );
     let _: BTreeMap<String, Value> = serde_json::from_str(&json).unwrap();
 }
+
+#[test]
+fn the_report_states_each_tasks_budget_when_task_budgets_differ() {
+    setup();
+    let parse = |text: &str| {
+        moc_host::runner::manifest::parse("m.toml", text, Path::new("."))
+            .unwrap()
+            .expand()
+    };
+    assert_eq!(
+        moc_host::report::budgets(&parse(FAKE)),
+        "2000 env steps per run"
+    );
+    let text = FAKE.replace(
+        "budget = 2000\n",
+        "budget = 2000\ntask_budgets = { \"testkit/fake-env#1\" = 900 }\n",
+    );
+    assert_eq!(
+        moc_host::report::budgets(&parse(&text)),
+        "env steps per run by task: `testkit/fake-env#0` 2000, `testkit/fake-env#1` 900"
+    );
+}

@@ -378,6 +378,26 @@ fn color_of(merged: &Merged) -> impl Fn(&str) -> plotters::style::RGBColor + '_ 
 }
 
 /// Renders the report (writing the plots under `dir/plots`) and returns the markdown.
+/// The env steps per run, as words: one number, or each task's (`task_budgets` overrides).
+pub fn budgets(sweep: &Expanded) -> String {
+    let per_task: Vec<(String, u64)> = sweep
+        .tasks
+        .iter()
+        .filter_map(|t| {
+            let run = sweep.runs.iter().find(|r| &r.task == t)?;
+            Some((t.clone(), run.budget))
+        })
+        .collect();
+    match per_task.first() {
+        Some((_, b)) if per_task.iter().any(|(_, x)| x != b) => {
+            let each: Vec<String> = per_task.iter().map(|(t, b)| format!("`{t}` {b}")).collect();
+            format!("env steps per run by task: {}", each.join(", "))
+        }
+        Some((_, b)) => format!("{b} env steps per run"),
+        None => format!("{} env steps per run", sweep.budget),
+    }
+}
+
 pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Result<String> {
     let sweep = &merged.sweep;
     let plot_dir = dir.join("plots");
@@ -395,12 +415,12 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
     let _ = writeln!(md, "# Report: {}\n", sweep.name);
     let _ = writeln!(
         md,
-        "{} runs: {} done, {} failed, {} unfinished. Budget: {} env steps per run.\n",
+        "{} runs: {} done, {} failed, {} unfinished. Budget: {}.\n",
         merged.runs.len(),
         done,
         failed_count,
         merged.runs.len() - done - failed_count,
-        sweep.budget
+        budgets(sweep)
     );
     let _ = writeln!(md, "{}\n", tables::LEGEND);
     let mut plot_errors = Vec::new();

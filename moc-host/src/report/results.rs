@@ -434,14 +434,14 @@ pub fn write_results(input: &ResultsInput, page: &Path) -> anyhow::Result<Vec<Cl
     let _ = writeln!(md, "| machine | {} |", input.provenance.machine);
     let _ = writeln!(
         md,
-        "| sweep | `{}`: {} tasks x {} methods x {} seeds = {} runs ({done} done, {failed} failed, {} unfinished); {} env steps per run; evaluation every {} env steps (and at 0), {} episodes |",
+        "| sweep | `{}`: {} tasks x {} methods x {} seeds = {} runs ({done} done, {failed} failed, {} unfinished); {}; evaluation every {} env steps (and at 0), {} episodes |",
         sweep.name,
         sweep.tasks.len(),
         sweep.methods.len(),
         seeds.len(),
         runs.len(),
         runs.len() - done - failed,
-        sweep.budget,
+        super::budgets(sweep),
         eval_every,
         eval_episodes
     );
