@@ -843,7 +843,9 @@ fn native_potential_module_reads_the_state_and_shapes_rewards_inside_moc() {
         run_id: "native-potential".into(),
     };
     let summary = moc_host::train::train(&spec, None, &mut moc_host::train::NoObserver).unwrap();
-    assert_eq!(summary.eval_rows.len(), 2);
+    let steps: Vec<u64> = summary.eval_rows.iter().map(|r| r.env_steps).collect();
+    // The untrained agent at step 0, the first update past 200 (2 copies x 40 steps), the end.
+    assert_eq!(steps, [0, 240, 400]);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -246,6 +246,15 @@ fn fake_sweep_statistics_match_the_runs_own_numbers() {
         .unwrap();
         let steps: Vec<f64> = curve.iter().map(|p| p[0]).collect();
         assert_eq!(steps, [0.0, 500.0, 1000.0, 1500.0, 2000.0]);
+        // The bands hold their point and stay inside [0, 1]; the seeds differ, so some band
+        // has a width (a band drawn from the point alone fails).
+        for p in &curve {
+            assert!(
+                0.0 <= p[2] && p[2] <= p[1] && p[1] <= p[3] && p[3] <= 1.0,
+                "{p:?}"
+            );
+        }
+        assert!(curve.iter().any(|p| p[3] > p[2]), "{curve:?}");
         // The last point is the IQM of the final scores.
         let mut last = finals(&out, task, "plain", 4, 2);
         last.sort_by(f64::total_cmp);

@@ -419,7 +419,12 @@ fn same_manifest_twice_gives_identical_metrics_and_report_and_resume_is_explicit
     sweep(&path, &b, RunOptions { jobs: 1, ..opts() }).unwrap();
     let ma = metrics(&a);
     assert_eq!(ma.len(), 6);
-    assert!(ma.values().all(|rows| rows.len() == 9), "{ma:?}");
+    // Header, the step-0 evaluation, then one every 500 env steps to 4000.
+    assert!(
+        ma.values()
+            .all(|rows| rows.len() == 10 && rows[1].starts_with("0,")),
+        "{ma:?}"
+    );
     assert_eq!(ma, metrics(&b));
     let report = std::fs::read_to_string(a.join("report.md")).unwrap();
     assert_eq!(
@@ -427,7 +432,10 @@ fn same_manifest_twice_gives_identical_metrics_and_report_and_resume_is_explicit
         std::fs::read_to_string(b.join("report.md")).unwrap()
     );
     assert!(report.contains("| plain | 2/2 |"), "{report}");
-    assert!(report.contains("Welch t-test against `plain`"), "{report}");
+    assert!(
+        report.contains("| Welch vs plain: difference, p |"),
+        "{report}"
+    );
     for f in [
         "testkit-fake-env-curves.svg",
         "testkit-fake-env-curves.png",
@@ -850,7 +858,9 @@ curriculum = { type = "moc", outer_batch = 16 }
     let rows = moc_host::runlog::read_metrics(&run.join("metrics.csv")).unwrap();
     let eval = of("eval/fractional_success");
     assert_eq!(eval.len(), rows.len());
-    assert_eq!(rows.len(), 4);
+    let steps: Vec<u64> = rows.iter().map(|r| r.env_steps).collect();
+    assert_eq!(steps.len(), 5, "{steps:?}");
+    assert_eq!(steps[0], 0, "the step-0 evaluation is logged too");
     for ((step, v), row) in eval.iter().zip(&rows) {
         assert_eq!(*step as u64, row.env_steps);
         assert_eq!(*v, row.fractional_success as f32);
@@ -936,7 +946,11 @@ fn a_sweep_killed_half_way_resumes_to_the_metrics_of_an_uninterrupted_one() {
     assert!(st.success());
     let (mk, mw) = (metrics(&killed), metrics(&whole));
     assert_eq!(mk.len(), 6);
-    assert!(mw.values().all(|rows| rows.len() == 9), "{mw:?}");
+    assert!(
+        mw.values()
+            .all(|rows| rows.len() == 10 && rows[1].starts_with("0,")),
+        "{mw:?}"
+    );
     assert_eq!(mk, mw);
     assert_eq!(visits(&killed), visits(&whole));
     assert_eq!(
