@@ -200,10 +200,11 @@ fn native_module_builds_and_declares_its_shape_in_process() {
         env: moc_api::Environment::spec(&env).clone(),
         n_envs: 1,
         gamma: 0.99,
+        entropy_coef: 0.0,
         seed: 1,
     };
-    let moc = moc_host::moc::MocCurriculum::new(
-        moc_host::moc::MocConfig {
+    let mut moc = moc_plugins::moc::MocCurriculum::new(
+        moc_plugins::moc::MocConfig {
             modules: vec![
                 serde_json::json!({"type": "subgoal"}),
                 serde_json::json!({"type": "hello-curriculum", "width": 3}),
@@ -218,7 +219,11 @@ fn native_module_builds_and_declares_its_shape_in_process() {
         vec!["subgoal".to_string(), "hello".to_string()]
     );
     assert_eq!(moc_api::Curriculum::context_dim(&moc), 2 + 3);
-    let hello = &moc.current_context(0)[2..];
+    let mut rng =
+        <moc_api::rand_chacha::ChaCha8Rng as moc_api::rand::SeedableRng>::seed_from_u64(0);
+    let target = moc_api::Environment::sample_task(&env, &mut rng);
+    let plan = moc_api::Curriculum::begin_episode(&mut moc, 0, &target).unwrap();
+    let hello = &plan.context[2..];
     assert!(hello.iter().all(|v| v.abs() < 1.0) && hello.iter().any(|v| *v != 0.0));
 }
 

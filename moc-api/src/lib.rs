@@ -12,6 +12,7 @@
 
 pub mod env;
 pub mod error;
+pub mod fsutil;
 pub mod native;
 pub mod registry;
 pub mod space;

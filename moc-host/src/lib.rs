@@ -1,12 +1,11 @@
-//! The moc host: assembles plugins into runs. Hyper-RNN and bilevel trainer, training loop,
-//! manifest runner, reports and the `moc` CLI. Nothing imports this crate but binaries and
+//! The moc host: assembles plugins into runs. Training loop, manifest runner, reports and the
+//! `moc` CLI (the `moc` curriculum is a plugin, in `moc-plugins`). Nothing imports this crate but binaries and
 //! tests.
 
 pub mod bench;
 pub mod cli;
 pub mod envcmd;
 pub mod fsutil;
-pub mod moc;
 pub mod report;
 pub mod runner;
 pub mod train;

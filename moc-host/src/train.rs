@@ -422,17 +422,24 @@ fn train_inner(
     let n = spec.n_envs;
     let (od, ad) = (env_spec.observation.dim(), env_spec.action.dim());
 
-    // The agent's discount with its defaults filled (a manifest usually leaves it out).
-    let gamma = moc_api::registry::config_json(&*agent_cfg)?
+    // The agent's discount and entropy coefficient with its defaults filled (a manifest
+    // usually leaves them out): MOC's outer objective uses both.
+    let agent_json = moc_api::registry::config_json(&*agent_cfg)?;
+    let gamma = agent_json
         .get("gamma")
         .and_then(|g| g.as_f64())
         .unwrap_or(0.99) as f32;
+    let entropy_coef = agent_json
+        .get("ent_coef")
+        .and_then(|g| g.as_f64())
+        .unwrap_or(0.0) as f32;
     let mut curriculum: Box<dyn Curriculum> = if let Some(c) = &spec.curriculum {
         let cfg = typed_config::<dyn CurriculumConfig>(PluginKind::Curriculum, c)?;
         cfg.build(&CurriculumInit {
             env: env_spec.clone(),
             n_envs: n,
             gamma,
+            entropy_coef,
             seed: mix(spec.seed, 2),
         })?
     } else if let Some(t) = &spec.teacher {
@@ -542,6 +549,7 @@ fn train_inner(
                     if attempt == MAX_TASK_ATTEMPTS {
                         plan.task = target.clone();
                         plan.context = curriculum.evaluation_context(&plan.task);
+                        plan.tag = 0; // issued by no generation of the curriculum
                         let obs = envs
                             .reset(e, seed, &plan.task)
                             .with_context(|| format!("reset of env copy {e}"))?;

@@ -1,5 +1,6 @@
 //! `abstract-memory`: the generated network emits the erase vector `e = sigmoid(.)` and the
-//! add vector `a = tanh(.)` of a `K x M` memory the host keeps; the agent reads
+//! add vector `a = tanh(.)` of a `K x M` memory the `moc` curriculum keeps (from a seeded
+//! non-zero draw, see `moc/memory.rs`); the agent reads
 //! `c_abs = alpha^T M` (write-only for the curriculum, read-only for the agent).
 
 use moc_api::backend::Tensor;

@@ -23,10 +23,15 @@ impl Default for InitialStateConfig {
 #[typetag::serde(name = "initial-state")]
 impl CurriculumModuleConfig for InitialStateConfig {
     fn build(&self) -> Result<Box<dyn CurriculumModule>> {
+        if self.hidden == 0 {
+            return Err(moc_api::MocError::invalid(
+                "initial-state.hidden: must be a positive integer, got 0",
+            ));
+        }
         Ok(Box::new(BoxTargetModule {
             role: "initial-state",
             target: TaskTarget::InitialState,
-            hidden: self.hidden.max(1),
+            hidden: self.hidden,
         }))
     }
 }

@@ -1,6 +1,7 @@
-//! MOC curriculum modules. Each is a Base-RNN declaration whose weights the host's Hyper-RNN
-//! generates from the module's role one-hot; the module only says what the output means.
-//! A new module is one new file here (or a native plugin): the host gives it a one-hot slot.
+//! MOC curriculum modules and outer objectives. Each module is a Base-RNN declaration whose
+//! weights the `moc` curriculum's Hyper-RNN (`crate::moc`) generates from the module's role
+//! one-hot; the module only says what the output means. A new module is one new file here
+//! (or a native plugin): the curriculum gives it a one-hot slot, with no host change.
 
 pub mod abstract_memory;
 pub mod initial_state;

@@ -11,32 +11,32 @@ use serde::{Deserialize, Serialize};
 /// `y = r + F(s, s') + gamma * (1 - d) * (Q(s', a', c) - alpha * log pi(a' | s', c))`,
 /// `a' ~ pi(. | s', c)` (reparameterised). Nothing is detached: the target depends on the
 /// curricula too (through `F` and `c`), as the paper writes it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+///
+/// `alpha` defaults to the agent's entropy coefficient ([`OuterBatch::entropy_coef`]): the
+/// target is then the one the agent's critic is trained towards (PPO's critic learns plain
+/// returns, `alpha = ent_coef = 0` by default), and a perfect critic has zero Bellman error.
+/// With the paper's `alpha = 1` every target carries a shift of `-gamma log pi` the
+/// curricula would be trained to absorb.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BellmanConfig {
-    /// Entropy weight `alpha` on `log pi(a' | s', c)` (default 1, as in the paper's equation).
-    pub entropy_weight: f32,
-}
-
-impl Default for BellmanConfig {
-    fn default() -> Self {
-        Self {
-            entropy_weight: 1.0,
-        }
-    }
+    /// Entropy weight `alpha` on `log pi(a' | s', c)`; default (absent): the agent's entropy
+    /// coefficient.
+    pub entropy_weight: Option<f32>,
 }
 
 struct Bellman {
-    alpha: f32,
+    alpha: Option<f32>,
 }
 
 impl OuterObjective for Bellman {
     fn loss(&self, b: &OuterBatch, critic: &dyn Critic) -> Result<Tensor<1>> {
+        let alpha = self.alpha.unwrap_or(b.entropy_coef);
         let q = critic.q_value(b.obs.clone(), b.actions.clone(), b.context.clone());
         let (a_next, logp_next) =
             critic.sample_action(b.next_obs.clone(), b.context.clone(), b.seed);
         let q_next = critic.q_value(b.next_obs.clone(), a_next, b.context.clone());
-        let soft_next = q_next - logp_next * self.alpha;
+        let soft_next = q_next - logp_next * alpha;
         let y = b.rewards.clone() + b.shaping.clone() + soft_next * b.not_done.clone() * b.gamma;
         let td = q - y;
         Ok((td.clone() * td).mean())
@@ -46,6 +46,13 @@ impl OuterObjective for Bellman {
 #[typetag::serde(name = "bellman")]
 impl ObjectiveConfig for BellmanConfig {
     fn build(&self) -> Result<Box<dyn OuterObjective>> {
+        if let Some(a) = self.entropy_weight
+            && !(a.is_finite() && a >= 0.0)
+        {
+            return Err(moc_api::MocError::invalid(format!(
+                "bellman.entropy_weight: must be >= 0, got {a}"
+            )));
+        }
         Ok(Box::new(Bellman {
             alpha: self.entropy_weight,
         }))
@@ -87,15 +94,23 @@ struct PpoLoss {
 
 impl OuterObjective for PpoLoss {
     fn loss(&self, b: &OuterBatch, critic: &dyn Critic) -> Result<Tensor<1>> {
+        let (Some(adv), Some(returns)) = (b.advantages.clone(), b.returns.clone()) else {
+            return Err(moc_api::MocError::invalid(
+                "ppo-loss: the outer batch carries no advantages (needs_advantages is true)",
+            ));
+        };
         let logp = critic.log_prob(b.obs.clone(), b.context.clone(), b.actions.clone());
         let ratio = (logp - b.old_log_probs.clone()).exp();
-        let adv = b.advantages.clone();
         let unclipped = ratio.clone() * adv.clone();
         let clipped = ratio.clamp(1.0 - self.clip, 1.0 + self.clip) * adv;
         let policy = unclipped.min_pair(clipped).mean().neg();
         let v = critic.value(b.obs.clone(), b.context.clone());
-        let dv = v - b.returns.clone();
+        let dv = v - returns;
         Ok(policy + (dv.clone() * dv).mean() * self.vf_coef)
+    }
+
+    fn needs_advantages(&self) -> bool {
+        true
     }
 }
 

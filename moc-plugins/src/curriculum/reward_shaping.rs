@@ -1,5 +1,8 @@
-//! `reward-shaping`: the Base-RNN is a generated potential `Phi(s)` evaluated at every state;
-//! the host adds `F(s, s') = sigmoid(mu * Phi(s') - Phi(s))`, in `[0, 1]`, to every reward.
+//! `reward-shaping`: the Base-RNN is a generated potential `phi(s) = y(s)` evaluated at every
+//! state (from a zero hidden state). The `moc` curriculum turns it into the shaping term added
+//! to every reward: by default the potential-based `F = gamma Phi(s') - Phi(s)` with
+//! `Phi = w tanh(phi)`, or the paper's literal `F = w sigmoid(mu phi(s') - phi(s))`
+//! (`moc.shaping.form`, see `moc/shaping.rs`).
 
 use moc_api::backend::Tensor;
 use moc_api::{
@@ -14,7 +17,8 @@ use serde::{Deserialize, Serialize};
 pub struct RewardShapingConfig {
     /// Base-RNN hidden size (default 16).
     pub hidden: usize,
-    /// `mu` in `F = mu * Phi(s') - Phi(s)` (default 0.99, the agent's usual discount).
+    /// `mu` of the paper's form `F = w sigmoid(mu phi(s') - phi(s))` (default 0.99); the
+    /// potential-based default form uses the agent's `gamma` instead.
     pub mu: f32,
 }
 
@@ -66,8 +70,13 @@ impl CurriculumModuleConfig for RewardShapingConfig {
                 "reward-shaping.mu must be finite",
             ));
         }
+        if self.hidden == 0 {
+            return Err(moc_api::MocError::invalid(
+                "reward-shaping.hidden: must be a positive integer, got 0",
+            ));
+        }
         Ok(Box::new(RewardShaping {
-            hidden: self.hidden.max(1),
+            hidden: self.hidden,
             mu: self.mu,
         }))
     }
@@ -77,5 +86,5 @@ moc_api::register_plugin!(
     CurriculumModule,
     "reward-shaping",
     RewardShapingConfig,
-    "MOC reward curriculum: generated potential Phi(s), shaping sigmoid(mu Phi(s') - Phi(s)) in [0,1]"
+    "MOC reward curriculum: generated potential Phi(s), shaping F = gamma Phi(s') - Phi(s) (or the paper's form)"
 );

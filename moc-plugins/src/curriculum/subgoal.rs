@@ -23,10 +23,15 @@ impl Default for SubgoalConfig {
 #[typetag::serde(name = "subgoal")]
 impl CurriculumModuleConfig for SubgoalConfig {
     fn build(&self) -> Result<Box<dyn CurriculumModule>> {
+        if self.hidden == 0 {
+            return Err(moc_api::MocError::invalid(
+                "subgoal.hidden: must be a positive integer, got 0",
+            ));
+        }
         Ok(Box::new(BoxTargetModule {
             role: "subgoal",
             target: TaskTarget::Goal,
-            hidden: self.hidden.max(1),
+            hidden: self.hidden,
         }))
     }
 }

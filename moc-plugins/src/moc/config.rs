@@ -1,0 +1,155 @@
+//! The `moc` curriculum's config: every field, its default, and its check (a bad value is a
+//! one-line error naming the field, never a silent clamp).
+
+use moc_api::{MocError, Result};
+use serde::{Deserialize, Serialize};
+
+use super::shaping::ShapingConfig;
+
+/// Config of the `moc` curriculum.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MocConfig {
+    /// Curriculum modules (tables with `type`), one one-hot slot each, in this order.
+    pub modules: Vec<serde_json::Value>,
+    /// Outer objective (`bellman` or `ppo-loss`, or any registered objective).
+    pub objective: serde_json::Value,
+    /// Generate Base-RNN weights with the shared Hyper-RNN (false: independent curricula,
+    /// each module owning its `theta_b`).
+    pub hyper_rnn: bool,
+    /// Hyper cell hidden size.
+    pub hyper_hidden: usize,
+    /// Main cell hidden size (the size of `z`).
+    pub hidden: usize,
+    /// Embedding size of the weight-scaling vectors.
+    pub embedding: usize,
+    /// Scale of the initial generated weights (heads drawn in `+-head_scale / sqrt(hidden)`).
+    pub head_scale: f32,
+    /// Condition the Hyper-RNN on the outer episode's target task (Algorithm 1, step 1):
+    /// `I = [s_final, target, one-hot]`. `false` gives `I = [s_final, one-hot]`.
+    pub condition_on_target: bool,
+    /// Adam learning rate of the outer step.
+    pub outer_lr: f64,
+    /// Transitions per outer step (sampled from the transitions of the current generations).
+    pub outer_batch: usize,
+    /// Outer steps after each agent update.
+    pub outer_steps: usize,
+    /// GAE lambda for the advantages handed to PPO-style objectives.
+    pub gae_lambda: f32,
+    /// How the potential becomes a shaping term (`form = "potential"` or `"paper"`).
+    pub shaping: ShapingConfig,
+    /// Gaussian exploration noise on generated goals and initial states, per episode, as a
+    /// standard deviation in the box's `[-1, 1]` coordinates. 0 gives exactly the paper's
+    /// deterministic curricula (no draw at all). The agent's context carries the noisy point it
+    /// actually gets.
+    pub exploration_noise: f32,
+    /// Added to that standard deviation for every task of a copy the env rejected in a row
+    /// (e.g. a goal inside a wall of the point maze), so a curriculum generated inside a wall
+    /// finds free space; 0: a rejected curriculum stays rejected and, after the trainer's
+    /// attempts, its copy runs target tasks (which the outer step does not use) until the
+    /// next outer step. An addition: the paper's tasks are always feasible.
+    pub rejection_noise: f32,
+    /// When no module sets the goal: uniform goals instead of the target task's.
+    pub random_goal: bool,
+    /// When no module sets the initial state: uniform initial states.
+    pub random_initial_state: bool,
+    /// When no module sets the initial state: this one.
+    pub fixed_initial_state: Option<Vec<f32>>,
+    /// Start from the Hyper-RNN and memory saved by another run (`save_to` of that run).
+    pub pretrained: Option<String>,
+    /// Save the Hyper-RNN and memory here after every outer step (atomic write).
+    pub save_to: Option<String>,
+}
+
+impl Default for MocConfig {
+    fn default() -> Self {
+        Self {
+            modules: [
+                "subgoal",
+                "initial-state",
+                "reward-shaping",
+                "abstract-memory",
+            ]
+            .iter()
+            .map(|t| serde_json::json!({ "type": t }))
+            .collect(),
+            objective: serde_json::json!({ "type": "bellman" }),
+            hyper_rnn: true,
+            hyper_hidden: 16,
+            hidden: 32,
+            embedding: 8,
+            head_scale: 0.5,
+            condition_on_target: true,
+            outer_lr: 1e-3,
+            outer_batch: 256,
+            outer_steps: 1,
+            gae_lambda: 0.95,
+            shaping: ShapingConfig::default(),
+            exploration_noise: 0.2,
+            rejection_noise: 0.2,
+            random_goal: false,
+            random_initial_state: false,
+            fixed_initial_state: None,
+            pretrained: None,
+            save_to: None,
+        }
+    }
+}
+
+impl MocConfig {
+    /// Checks every scalar field; errors name the field.
+    pub fn check(&self) -> Result<()> {
+        let bad = |field: &str, why: String| Err(MocError::invalid(format!("moc.{field}: {why}")));
+        if self.modules.is_empty() {
+            return bad("modules", "at least one curriculum module is needed".into());
+        }
+        for (field, v) in [
+            ("hyper_hidden", self.hyper_hidden),
+            ("hidden", self.hidden),
+            ("embedding", self.embedding),
+            ("outer_batch", self.outer_batch),
+            ("outer_steps", self.outer_steps),
+        ] {
+            if v == 0 {
+                return bad(field, "must be a positive integer, got 0".into());
+            }
+        }
+        if !(self.head_scale.is_finite() && self.head_scale > 0.0) {
+            return bad(
+                "head_scale",
+                format!("must be positive, got {}", self.head_scale),
+            );
+        }
+        if !(self.outer_lr.is_finite() && self.outer_lr > 0.0) {
+            return bad(
+                "outer_lr",
+                format!("must be positive, got {}", self.outer_lr),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.gae_lambda) {
+            return bad(
+                "gae_lambda",
+                format!("must lie in [0, 1], got {}", self.gae_lambda),
+            );
+        }
+        if !(self.exploration_noise.is_finite() && self.exploration_noise >= 0.0) {
+            return bad(
+                "exploration_noise",
+                format!("must be >= 0, got {}", self.exploration_noise),
+            );
+        }
+        if !(self.rejection_noise.is_finite() && self.rejection_noise >= 0.0) {
+            return bad(
+                "rejection_noise",
+                format!("must be >= 0, got {}", self.rejection_noise),
+            );
+        }
+        if self.random_initial_state && self.fixed_initial_state.is_some() {
+            return bad(
+                "random_initial_state",
+                "cannot be combined with fixed_initial_state".into(),
+            );
+        }
+        self.shaping.check()
+    }
+}

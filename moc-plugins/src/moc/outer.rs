@@ -1,0 +1,361 @@
+//! The outer step (Algorithm 1, step 6): minimise the outer objective over the generator's
+//! parameters `theta_h`, on the transitions that ran under the current outer episode's
+//! curricula.
+//!
+//! ```text
+//! rows      = transitions whose Rollout::tags is a generation of this outer episode
+//! c, theta  = generate(stored detached inputs of those generations; theta_h)   (autodiff)
+//! c_row     = c[generation of row] + (stored context - generated context)      (its constant
+//!                                                                               exploration noise)
+//! F_row     = F(phi(s), phi(s'); theta_b of the potential)                     (shaping.rs)
+//! r_row     = Rollout::rewards - Rollout::shaping                              (env reward)
+//! J         = objective(s, a, r, s', 1 - d, c, F, ...)   e.g. the soft Bellman error of Q
+//! theta_h  <- Adam(theta_h, dJ/dtheta_h)
+//! ```
+//! Gradients reach `theta_h` through `c` (every per-episode module and the memory read) and
+//! through `F` (the potential). The recurrent states and the memory enter as the detached
+//! values the generation started from (truncated BPTT of one outer episode), and the agent's
+//! parameters are constants: the outer gradient is first-order (docs/moc.md).
+
+use moc_api::backend::{Tensor, TensorData, tensor1, tensor2, to_vec};
+use moc_api::burn::tensor::Int;
+use moc_api::{Agent, LearnStats, MocError, ModuleEffect, OuterBatch, Result, Rollout};
+use rand::Rng;
+
+use super::curriculum::MocCurriculum;
+use super::generation::generate;
+use super::params::gradients;
+
+impl MocCurriculum {
+    /// Indices of the transitions of `rollout` that ran under a generation of the current
+    /// outer episode (an integer compare of [`Rollout::tags`]).
+    pub fn eligible_transitions(&self, rollout: &Rollout) -> Result<Vec<usize>> {
+        self.check_rollout(rollout)?;
+        Ok(rollout
+            .tags
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| self.records.contains_key(t))
+            .map(|(i, _)| i)
+            .collect())
+    }
+
+    fn check_rollout(&self, r: &Rollout) -> Result<()> {
+        let n = r.len();
+        let ok = r.obs_dim == self.layout.obs_dim
+            && r.context_dim == self.layout.context_dim
+            && r.obs.len() == n * r.obs_dim
+            && r.next_obs.len() == n * r.obs_dim
+            && r.contexts.len() == n * r.context_dim
+            && r.actions.len() == n * r.act_dim
+            && [
+                r.shaping.len(),
+                r.tags.len(),
+                r.terminated.len(),
+                r.log_probs.len(),
+            ]
+            .iter()
+            .all(|&m| m == n);
+        if !ok {
+            return Err(MocError::invalid(format!(
+                "moc: rollout of {n} transitions with observations of {} and contexts of {} \
+                 values (or ragged columns); this curriculum has observations of {} and \
+                 contexts of {}",
+                r.obs_dim, r.context_dim, self.layout.obs_dim, self.layout.context_dim
+            )));
+        }
+        Ok(())
+    }
+
+    /// The outer loss on transitions `indices` of `rollout` with parameter tensors `p`.
+    fn loss_with(
+        &self,
+        p: &[Tensor<2>],
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<Tensor<1>> {
+        let critic = agent.critic().ok_or_else(|| {
+            MocError::invalid("moc needs an agent with a critic (Agent::critic returned None)")
+        })?;
+        if indices.is_empty() {
+            return Err(MocError::invalid("moc: outer loss on no transitions"));
+        }
+        // The generations of the rows, each recomputed once.
+        let mut order: Vec<u64> = vec![];
+        let mut gen_of_row = Vec::with_capacity(indices.len());
+        for &i in indices {
+            let tag = rollout.tags[i];
+            if !self.records.contains_key(&tag) {
+                return Err(MocError::invalid(format!(
+                    "moc: transition {i} ran under generation {tag}, not one of this outer episode"
+                )));
+            }
+            let j = match order.iter().position(|t| *t == tag) {
+                Some(j) => j,
+                None => {
+                    order.push(tag);
+                    order.len() - 1
+                }
+            };
+            gen_of_row.push(j as i64);
+        }
+        let inputs: Vec<_> = order.iter().map(|t| &self.records[t].input).collect();
+        let dev = &self.device;
+        let g = generate(&self.layout, &self.generator, &self.env, p, &inputs, dev)?;
+
+        let (od, ad, cd) = (rollout.obs_dim, rollout.act_dim, rollout.context_dim);
+        let b = indices.len();
+        let gather = |src: &[f32], w: usize| -> Vec<f32> {
+            indices
+                .iter()
+                .flat_map(|&i| src[i * w..(i + 1) * w].iter().copied())
+                .collect()
+        };
+        let pick = |v: &[f32]| -> Vec<f32> { indices.iter().map(|&i| v[i]).collect() };
+        let obs = tensor2(gather(&rollout.obs, od), b, od, dev);
+        let next_obs = tensor2(gather(&rollout.next_obs, od), b, od, dev);
+        let actions = tensor2(gather(&rollout.actions, ad), b, ad, dev);
+        let not_done = tensor1(
+            indices
+                .iter()
+                .map(|&i| if rollout.terminated[i] { 0.0 } else { 1.0 })
+                .collect(),
+            dev,
+        );
+        let row_gen = Tensor::<1, Int>::from_data(TensorData::new(gen_of_row.clone(), [b]), dev);
+        let context = if cd == 0 {
+            Tensor::zeros([b, 0], dev)
+        } else {
+            // Each episode's exploration noise is a constant offset from its generation's
+            // context (zero for the memory read and other contexts).
+            let offsets: Vec<f32> = indices
+                .iter()
+                .zip(&gen_of_row)
+                .flat_map(|(&i, &j)| {
+                    let generated = &self.records[&order[j as usize]].context;
+                    rollout.contexts[i * cd..(i + 1) * cd]
+                        .iter()
+                        .zip(generated)
+                        .map(|(s, c)| s - c)
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+            g.context.clone().select(0, row_gen.clone()) + tensor2(offsets, b, cd, dev)
+        };
+        let shaping = self.shaping_tensor(
+            &g.thetas,
+            row_gen,
+            obs.clone(),
+            next_obs.clone(),
+            not_done.clone(),
+        )?;
+        // The rollout's rewards include the F the episode ran under; the target adds the
+        // (differentiable) F back, so the env reward is what enters here.
+        let env_rewards: Vec<f32> = indices
+            .iter()
+            .map(|&i| rollout.rewards[i] - rollout.shaping[i])
+            .collect();
+        let (advantages, returns) = if self.objective.needs_advantages() {
+            let (adv, ret) = rollout.gae(self.gamma, self.config.gae_lambda);
+            (
+                Some(tensor1(pick(&adv), dev)),
+                Some(tensor1(pick(&ret), dev)),
+            )
+        } else {
+            (None, None)
+        };
+        let batch = OuterBatch {
+            obs,
+            actions,
+            rewards: tensor1(env_rewards, dev),
+            next_obs,
+            not_done,
+            context,
+            shaping,
+            old_log_probs: tensor1(pick(&rollout.log_probs), dev),
+            advantages,
+            returns,
+            gamma: self.gamma,
+            entropy_coef: self.entropy_coef,
+            seed,
+        };
+        self.objective.loss(&batch, critic)
+    }
+
+    /// `F(s, s')` of the rows, differentiable in the potential's generated `theta_b`
+    /// (zeros without a potential module).
+    fn shaping_tensor(
+        &self,
+        thetas: &[Tensor<2>],
+        row_gen: Tensor<1, Int>,
+        obs: Tensor<2>,
+        next_obs: Tensor<2>,
+        not_done: Tensor<1>,
+    ) -> Result<Tensor<1>> {
+        let b = obs.dims()[0];
+        let (Some(k), Some(shaping)) = (self.layout.potential, self.shaping) else {
+            return Ok(Tensor::zeros([b], &self.device));
+        };
+        let slot = &self.layout.slots[k];
+        // phi(s) and phi(s') in one Base-RNN step from a zero hidden state.
+        let theta = thetas[k].clone().select(0, row_gen);
+        let theta = Tensor::cat(vec![theta.clone(), theta], 0);
+        let x = Tensor::cat(vec![obs, next_obs], 0);
+        let h0 = Tensor::zeros([2 * b, slot.base.shape.hidden], &self.device);
+        let (y, _) = slot.base.step(theta, x, h0);
+        let effect = slot
+            .module
+            .effect(&self.env, y)
+            .map_err(|e| e.context(slot.label(k)))?;
+        let ModuleEffect::Potential { phi, .. } = effect else {
+            self.layout.check_effect(k, &effect)?;
+            unreachable!("check_effect rejects a non-potential from a potential module");
+        };
+        if phi.dims()[0] != 2 * b {
+            return Err(MocError::invalid(format!(
+                "{}: potential of {} values for {} states",
+                slot.label(k),
+                phi.dims()[0],
+                2 * b
+            )));
+        }
+        let phi_s = phi.clone().slice(0..b);
+        let phi_next = phi.slice(b..2 * b);
+        Ok(shaping.term_tensor(phi_s, phi_next, not_done))
+    }
+
+    /// The outer loss on transitions `indices` of `rollout` (no update).
+    pub fn outer_loss(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<f32> {
+        self.check_rollout(rollout)?;
+        let p = self.params.tensors(&self.device, false);
+        Ok(to_vec(self.loss_with(&p, agent, rollout, indices, seed)?)[0])
+    }
+
+    /// The gradient of the outer loss for every parameter tensor, in the order of
+    /// [`MocCurriculum::parameters`] (`None` where no gradient arrived).
+    pub fn outer_gradients(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<Vec<Option<Vec<f32>>>> {
+        self.check_rollout(rollout)?;
+        let p = self.params.tensors(&self.device, true);
+        let loss = self.loss_with(&p, agent, rollout, indices, seed)?;
+        Ok(gradients(&p, &loss.backward()))
+    }
+
+    /// One Adam step on the outer loss of `indices`; returns the loss before the step.
+    pub fn outer_update(
+        &mut self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<f32> {
+        self.check_rollout(rollout)?;
+        let p = self.params.tensors(&self.device, true);
+        let loss = self.loss_with(&p, agent, rollout, indices, seed)?;
+        let value = to_vec(loss.clone())[0];
+        if !value.is_finite() {
+            return Err(MocError::Numeric(format!("moc outer loss is {value}")));
+        }
+        let grads = gradients(&p, &loss.backward());
+        self.adam
+            .step(&mut self.params, &grads, self.config.outer_lr as f32);
+        self.plain_params = None;
+        Ok(value)
+    }
+
+    /// `F(s, s')` as the outer step recomputes it for `indices` (values; compare with
+    /// [`Rollout::shaping`], what the episodes ran under).
+    pub fn recomputed_shaping(&self, rollout: &Rollout, indices: &[usize]) -> Result<Vec<f32>> {
+        self.check_rollout(rollout)?;
+        let p = self.params.tensors(&self.device, false);
+        let mut order: Vec<u64> = vec![];
+        let mut rows = vec![];
+        for &i in indices {
+            let tag = rollout.tags[i];
+            let j = order.iter().position(|t| *t == tag).unwrap_or_else(|| {
+                order.push(tag);
+                order.len() - 1
+            });
+            rows.push(j as i64);
+        }
+        let inputs = order
+            .iter()
+            .map(|t| {
+                self.records
+                    .get(t)
+                    .map(|r| &r.input)
+                    .ok_or_else(|| MocError::invalid(format!("moc: generation {t} is not current")))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let dev = &self.device;
+        let g = generate(&self.layout, &self.generator, &self.env, &p, &inputs, dev)?;
+        let od = rollout.obs_dim;
+        let b = indices.len();
+        let gather = |src: &[f32]| -> Vec<f32> {
+            indices
+                .iter()
+                .flat_map(|&i| src[i * od..(i + 1) * od].iter().copied())
+                .collect()
+        };
+        let not_done = indices
+            .iter()
+            .map(|&i| if rollout.terminated[i] { 0.0 } else { 1.0 })
+            .collect();
+        let f = self.shaping_tensor(
+            &g.thetas,
+            Tensor::<1, Int>::from_data(TensorData::new(rows, [b]), dev),
+            tensor2(gather(&rollout.obs), b, od, dev),
+            tensor2(gather(&rollout.next_obs), b, od, dev),
+            tensor1(not_done, dev),
+        )?;
+        Ok(to_vec(f))
+    }
+
+    /// The end of outer episode t' (`after_learn`): `outer_steps` Adam steps on batches of
+    /// its transitions, then outer episode t' + 1 begins (every copy generates again at its
+    /// next episode, from the updated parameters).
+    pub(super) fn outer_episode_end(
+        &mut self,
+        agent: &mut dyn Agent,
+        rollout: &Rollout,
+    ) -> Result<LearnStats> {
+        let eligible = self.eligible_transitions(rollout)?;
+        let mut losses = vec![];
+        if !eligible.is_empty() {
+            for _ in 0..self.config.outer_steps {
+                let take = self.config.outer_batch.min(eligible.len());
+                let idx: Vec<usize> = (0..take)
+                    .map(|_| eligible[self.rng.random_range(0..eligible.len())])
+                    .collect();
+                let seed = self.rng.random();
+                losses.push(self.outer_update(&*agent, rollout, &idx, seed)? as f64);
+            }
+        }
+        let mut stats = LearnStats::new();
+        if !losses.is_empty() {
+            stats.insert(
+                "moc/outer_loss".into(),
+                losses.iter().sum::<f64>() / losses.len() as f64,
+            );
+        }
+        stats.insert("moc/outer_transitions".into(), eligible.len() as f64);
+        self.records.clear();
+        for copy in &mut self.copies {
+            copy.current = None;
+        }
+        Ok(stats)
+    }
+}
