@@ -78,12 +78,22 @@ impl BaseRnn {
 
     /// One step on a batch with per-row weights: `theta [B, P]`, `x [B, input]`,
     /// `h [B, hidden]` -> `(y [B, output], h' [B, hidden])`; differentiable in all three.
+    /// `theta [1, P]` gives every row the same weights (plain matrix products: much cheaper
+    /// than `B` tiny per-row products).
     pub fn step(&self, theta: Tensor<2>, x: Tensor<2>, h: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let [b, p] = theta.dims();
         assert_eq!(p, self.shape.param_count(), "theta_b of {:?}", self.shape);
         let (i, hd, o) = (self.shape.input, self.shape.hidden, self.shape.output);
         let l = self.layout();
         let part = |r: std::ops::Range<usize>| theta.clone().slice([0..b, r]);
+        if b == 1 && x.dims()[0] != 1 {
+            let pre = x.matmul(part(l.w_x).reshape([i, hd]))
+                + h.matmul(part(l.w_h).reshape([hd, hd]))
+                + part(l.b);
+            let h_next = pre.tanh();
+            let y = h_next.clone().matmul(part(l.w_o).reshape([hd, o])) + part(l.b_o);
+            return (y, h_next);
+        }
         let w_x = part(l.w_x).reshape([b, i, hd]);
         let w_h = part(l.w_h).reshape([b, hd, hd]);
         let w_o = part(l.w_o).reshape([b, hd, o]);
@@ -422,5 +432,16 @@ mod tests {
             tensor2(h, rows, 4, &dev),
         );
         assert_ne!(to_vec(y2)[..2], y[..2]);
+        // One theta for all rows equals that theta repeated per row.
+        let one = tensor2(theta[..p].to_vec(), 1, p, &dev);
+        let (xs, hs) = (
+            tensor2(draw(3 * 3), 3, 3, &dev),
+            tensor2(draw(3 * 4), 3, 4, &dev),
+        );
+        let (ys, _) = rnn.step(one.clone(), xs.clone(), hs.clone());
+        let (yr, _) = rnn.step(one.repeat_dim(0, 3), xs, hs);
+        for (a, b) in to_vec(ys).iter().zip(to_vec(yr)) {
+            assert!((a - b).abs() < 1e-6);
+        }
     }
 }

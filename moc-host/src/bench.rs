@@ -6,6 +6,8 @@
 //! max_grad_norm 0.5), next to Stable-Baselines3 2.9's ~1,100 env-steps/s on one thread of
 //! this kind of machine.
 
+use anyhow::Context;
+
 use crate::train::{NoObserver, RunSpec, train};
 
 /// SB3 2.9 PPO (PyTorch CPU, one thread, MlpPolicy) on Pendulum-v1 with the settings above.
@@ -33,7 +35,7 @@ pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
 pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     match args.which.as_str() {
         "ppo" => bench_ppo(&args.env, args.steps),
-        "moc-overhead" => bench_moc_overhead(&args.env, args.steps),
+        "moc-overhead" => bench_moc_overhead(&args.env, args.steps, args.repeats),
         other => anyhow::bail!("unknown benchmark `{other}` (available: ppo, moc-overhead)"),
     }
 }
@@ -80,44 +82,121 @@ pub fn overhead_agent() -> serde_json::Value {
     })
 }
 
-/// `moc bench moc-overhead --env E --steps N`: wall time of MOC (all four modules, Bellman
-/// objective) over plain PPO on the same env, agent, budget and seed, measured back to back in
-/// one process. Goal: <= 1.15.
-fn bench_moc_overhead(env: &str, steps: u64) -> anyhow::Result<()> {
+/// `moc bench moc-overhead --env E --steps N --repeats R`: wall time of MOC (all four
+/// modules, Bellman objective) over plain PPO on the same env, agent, budget and seed, as `R`
+/// alternating pairs (PPO, MOC, PPO, MOC, ...) in one process, so a change of machine load
+/// hits both sides; prints every pair and min / median / max of the ratios. Goal: <= 1.10.
+fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<()> {
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build_global();
-    let env = if env == "classic/pendulum" {
-        "point-maze"
-    } else {
-        env
-    };
+    if repeats == 0 {
+        anyhow::bail!("--repeats: must be at least 1");
+    }
     let run = |curriculum: Option<serde_json::Value>| {
         train(
             &bench_spec(env, overhead_agent(), curriculum, steps),
             None,
             &mut NoObserver,
         )
+        .with_context(|| format!("moc-overhead on {env} (MOC needs an env with goal and initial-state boxes, e.g. point-maze or trifinger/reaching)"))
     };
-    let ppo = run(None)?;
-    let moc = run(Some(serde_json::json!({ "type": "moc" })))?;
-    let ratio = moc.wall_seconds / ppo.wall_seconds;
+    let load = || {
+        std::fs::read_to_string("/proc/loadavg")
+            .ok()
+            .and_then(|l| l.split_whitespace().next().map(str::to_string))
+            .unwrap_or_else(|| "unknown".into())
+    };
+    let load_before = load();
+    let (mut ppo, mut moc, mut ratios, mut cpu_ratios) = (vec![], vec![], vec![], vec![]);
+    let mut env_steps = 0;
+    for pair in 0..repeats {
+        let c0 = thread_cpu_seconds();
+        let p = run(None)?;
+        let c1 = thread_cpu_seconds();
+        let m = run(Some(serde_json::json!({ "type": "moc" })))?;
+        let c2 = thread_cpu_seconds();
+        env_steps = p.env_steps;
+        let ratio = m.wall_seconds / p.wall_seconds;
+        let cpu = match (c0, c1, c2) {
+            (Some(a), Some(b), Some(c)) if b > a => {
+                cpu_ratios.push((c - b) / (b - a));
+                format!(
+                    ", CPU {:.2} s / {:.2} s = {:.3}",
+                    c - b,
+                    b - a,
+                    (c - b) / (b - a)
+                )
+            }
+            _ => String::new(),
+        };
+        println!(
+            "pair {}: PPO {:.2} s, MOC {:.2} s, MOC / PPO = {ratio:.3}{cpu}",
+            pair + 1,
+            p.wall_seconds,
+            m.wall_seconds
+        );
+        ppo.push(p.wall_seconds);
+        moc.push(m.wall_seconds);
+        ratios.push(ratio);
+    }
+    let stats = |v: &[f64]| {
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        let median = if s.len() % 2 == 1 {
+            s[s.len() / 2]
+        } else {
+            (s[s.len() / 2 - 1] + s[s.len() / 2]) / 2.0
+        };
+        (s[0], median, s[s.len() - 1])
+    };
+    let (r, p, m) = (stats(&ratios), stats(&ppo), stats(&moc));
+    let cpu = (!cpu_ratios.is_empty()).then(|| stats(&cpu_ratios));
+    if let Some(c) = cpu {
+        println!(
+            "CPU time of the training thread (less sensitive to machine load): MOC / PPO min {:.3} median {:.3} max {:.3}",
+            c.0, c.1, c.2
+        );
+    }
     println!(
-        "{env}, {} env steps: PPO {:.2} s, MOC {:.2} s, MOC / PPO = {ratio:.3} (goal <= 1.15)",
-        ppo.env_steps, ppo.wall_seconds, moc.wall_seconds
+        "{env}, {env_steps} env steps, {repeats} alternating pairs, load {load_before} -> {}: \
+         MOC / PPO min {:.3} median {:.3} max {:.3} (goal <= 1.10); PPO median {:.2} s, MOC median {:.2} s",
+        load(),
+        r.0,
+        r.1,
+        r.2,
+        p.1,
+        m.1
     );
     println!(
         "{}",
         serde_json::json!({
             "bench": "moc-overhead",
             "env": env,
-            "env_steps": ppo.env_steps,
-            "ppo_wall_seconds": ppo.wall_seconds,
-            "moc_wall_seconds": moc.wall_seconds,
-            "ratio": ratio,
+            "env_steps": env_steps,
+            "repeats": repeats,
+            "ppo_wall_seconds": ppo,
+            "moc_wall_seconds": moc,
+            "ratio_min": r.0,
+            "ratio_median": r.1,
+            "ratio_max": r.2,
+            "cpu_ratio_median": cpu.map(|c| c.1),
+            "load_before": load_before,
+            "load_after": load(),
         })
     );
     Ok(())
+}
+
+/// CPU seconds (user + system) of the calling thread, from `/proc/thread-self/stat` (Linux;
+/// `None` elsewhere). The benchmark trains on one thread, so this is the run's CPU time.
+fn thread_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0) // USER_HZ is 100 on Linux
 }
 
 /// A benchmark run: 4 env copies, seed 0, no evaluation, no checkpoints.

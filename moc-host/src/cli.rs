@@ -131,6 +131,9 @@ pub struct BenchArgs {
     /// Env steps for the training benchmarks.
     #[arg(long, default_value_t = 20_000)]
     pub steps: u64,
+    /// Repeated measurements (`moc-overhead`: alternating PPO / MOC pairs).
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
 }
 
 /// Parses the arguments, runs the command, maps every error to one line and exit code 2.

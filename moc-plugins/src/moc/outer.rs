@@ -23,6 +23,18 @@ use moc_api::{Agent, LearnStats, MocError, ModuleEffect, OuterBatch, Result, Rol
 use rand::Rng;
 
 use super::curriculum::MocCurriculum;
+
+/// An outer batch's rows, grouped by the generation they ran under.
+struct Grouped {
+    /// Rollout indices, each generation's contiguous.
+    rows: Vec<usize>,
+    /// Generation ids, in group order.
+    tags: Vec<u64>,
+    /// Group of each row.
+    gen_of_row: Vec<usize>,
+    /// Rows of each group.
+    ranges: Vec<std::ops::Range<usize>>,
+}
 use super::generation::generate;
 use super::params::gradients;
 
@@ -67,6 +79,46 @@ impl MocCurriculum {
         Ok(())
     }
 
+    /// The rows `indices` grouped by generation: each generation's rows contiguous, so the
+    /// potential of a generation is one plain matrix product over its rows.
+    fn group(&self, rollout: &Rollout, indices: &[usize]) -> Result<Grouped> {
+        if indices.is_empty() {
+            return Err(MocError::invalid("moc: outer loss on no transitions"));
+        }
+        let mut tags: Vec<u64> = vec![];
+        for &i in indices {
+            let tag = rollout.tags[i];
+            if !self.records.contains_key(&tag) {
+                return Err(MocError::invalid(format!(
+                    "moc: transition {i} ran under generation {tag}, not one of this outer episode"
+                )));
+            }
+            if !tags.contains(&tag) {
+                tags.push(tag);
+            }
+        }
+        let gen_of = |i: usize| {
+            tags.iter()
+                .position(|t| *t == rollout.tags[i])
+                .expect("listed")
+        };
+        let mut rows = indices.to_vec();
+        rows.sort_by_key(|&i| gen_of(i)); // stable: keeps the sampled order within a generation
+        let gen_of_row: Vec<usize> = rows.iter().map(|&i| gen_of(i)).collect();
+        let ranges = (0..tags.len())
+            .map(|j| {
+                let start = gen_of_row.partition_point(|&g| g < j);
+                start..gen_of_row.partition_point(|&g| g <= j)
+            })
+            .collect();
+        Ok(Grouped {
+            rows,
+            tags,
+            gen_of_row,
+            ranges,
+        })
+    }
+
     /// The outer loss on transitions `indices` of `rollout` with parameter tensors `p`.
     fn loss_with(
         &self,
@@ -79,28 +131,9 @@ impl MocCurriculum {
         let critic = agent.critic().ok_or_else(|| {
             MocError::invalid("moc needs an agent with a critic (Agent::critic returned None)")
         })?;
-        if indices.is_empty() {
-            return Err(MocError::invalid("moc: outer loss on no transitions"));
-        }
-        // The generations of the rows, each recomputed once.
-        let mut order: Vec<u64> = vec![];
-        let mut gen_of_row = Vec::with_capacity(indices.len());
-        for &i in indices {
-            let tag = rollout.tags[i];
-            if !self.records.contains_key(&tag) {
-                return Err(MocError::invalid(format!(
-                    "moc: transition {i} ran under generation {tag}, not one of this outer episode"
-                )));
-            }
-            let j = match order.iter().position(|t| *t == tag) {
-                Some(j) => j,
-                None => {
-                    order.push(tag);
-                    order.len() - 1
-                }
-            };
-            gen_of_row.push(j as i64);
-        }
+        let grouped = self.group(rollout, indices)?;
+        let (indices, order) = (&grouped.rows[..], &grouped.tags);
+        let gen_of_row: Vec<i64> = grouped.gen_of_row.iter().map(|&j| j as i64).collect();
         let inputs: Vec<_> = order.iter().map(|t| &self.records[t].input).collect();
         let dev = &self.device;
         let g = generate(&self.layout, &self.generator, &self.env, p, &inputs, dev)?;
@@ -142,11 +175,11 @@ impl MocCurriculum {
                         .collect::<Vec<_>>()
                 })
                 .collect();
-            g.context.clone().select(0, row_gen.clone()) + tensor2(offsets, b, cd, dev)
+            g.context.clone().select(0, row_gen) + tensor2(offsets, b, cd, dev)
         };
         let shaping = self.shaping_tensor(
             &g.thetas,
-            row_gen,
+            &grouped.ranges,
             obs.clone(),
             next_obs.clone(),
             not_done.clone(),
@@ -184,27 +217,45 @@ impl MocCurriculum {
         self.objective.loss(&batch, critic)
     }
 
-    /// `F(s, s')` of the rows, differentiable in the potential's generated `theta_b`
-    /// (zeros without a potential module).
+    /// `F(s, s')` of the rows (grouped by generation: rows `ranges[j]` ran under generation
+    /// `j`), differentiable in the potential's generated `theta_b` (zeros without a potential
+    /// module).
     fn shaping_tensor(
         &self,
         thetas: &[Tensor<2>],
-        row_gen: Tensor<1, Int>,
+        ranges: &[std::ops::Range<usize>],
         obs: Tensor<2>,
         next_obs: Tensor<2>,
         not_done: Tensor<1>,
     ) -> Result<Tensor<1>> {
-        let b = obs.dims()[0];
+        let [b, od] = obs.dims();
         let (Some(k), Some(shaping)) = (self.layout.potential, self.shaping) else {
             return Ok(Tensor::zeros([b], &self.device));
         };
         let slot = &self.layout.slots[k];
-        // phi(s) and phi(s') in one Base-RNN step from a zero hidden state.
-        let theta = thetas[k].clone().select(0, row_gen);
-        let theta = Tensor::cat(vec![theta.clone(), theta], 0);
-        let x = Tensor::cat(vec![obs, next_obs], 0);
-        let h0 = Tensor::zeros([2 * b, slot.base.shape.hidden], &self.device);
-        let (y, _) = slot.base.step(theta, x, h0);
+        let (p, hidden) = (slot.base.shape.param_count(), slot.base.shape.hidden);
+        // y(s) and y(s') of each generation's rows with its own theta_b, from a zero hidden
+        // state; then [y(s) of all rows, y(s') of all rows] through the module's effect.
+        let (mut y_s, mut y_next) = (vec![], vec![]);
+        for (j, r) in ranges.iter().enumerate() {
+            let n = r.len();
+            let theta = thetas[k].clone().slice([j..j + 1, 0..p]);
+            let x = Tensor::cat(
+                vec![
+                    obs.clone().slice([r.clone(), 0..od]),
+                    next_obs.clone().slice([r.clone(), 0..od]),
+                ],
+                0,
+            );
+            let (y, _) = slot
+                .base
+                .step(theta, x, Tensor::zeros([2 * n, hidden], &self.device));
+            let out = y.dims()[1];
+            y_s.push(y.clone().slice([0..n, 0..out]));
+            y_next.push(y.slice([n..2 * n, 0..out]));
+        }
+        y_s.extend(y_next);
+        let y = Tensor::cat(y_s, 0);
         let effect = slot
             .module
             .effect(&self.env, y)
@@ -276,52 +327,43 @@ impl MocCurriculum {
         Ok(value)
     }
 
-    /// `F(s, s')` as the outer step recomputes it for `indices` (values; compare with
-    /// [`Rollout::shaping`], what the episodes ran under).
+    /// `F(s, s')` as the outer step recomputes it for `indices` (values in the order of
+    /// `indices`; compare with [`Rollout::shaping`], what the episodes ran under).
     pub fn recomputed_shaping(&self, rollout: &Rollout, indices: &[usize]) -> Result<Vec<f32>> {
         self.check_rollout(rollout)?;
+        let grouped = self.group(rollout, indices)?;
         let p = self.params.tensors(&self.device, false);
-        let mut order: Vec<u64> = vec![];
-        let mut rows = vec![];
-        for &i in indices {
-            let tag = rollout.tags[i];
-            let j = order.iter().position(|t| *t == tag).unwrap_or_else(|| {
-                order.push(tag);
-                order.len() - 1
-            });
-            rows.push(j as i64);
-        }
-        let inputs = order
+        let inputs: Vec<_> = grouped
+            .tags
             .iter()
-            .map(|t| {
-                self.records
-                    .get(t)
-                    .map(|r| &r.input)
-                    .ok_or_else(|| MocError::invalid(format!("moc: generation {t} is not current")))
-            })
-            .collect::<Result<Vec<_>>>()?;
+            .map(|t| &self.records[t].input)
+            .collect();
         let dev = &self.device;
         let g = generate(&self.layout, &self.generator, &self.env, &p, &inputs, dev)?;
         let od = rollout.obs_dim;
-        let b = indices.len();
+        let rows = &grouped.rows;
+        let b = rows.len();
         let gather = |src: &[f32]| -> Vec<f32> {
-            indices
-                .iter()
+            rows.iter()
                 .flat_map(|&i| src[i * od..(i + 1) * od].iter().copied())
                 .collect()
         };
-        let not_done = indices
+        let not_done = rows
             .iter()
             .map(|&i| if rollout.terminated[i] { 0.0 } else { 1.0 })
             .collect();
-        let f = self.shaping_tensor(
+        let f = to_vec(self.shaping_tensor(
             &g.thetas,
-            Tensor::<1, Int>::from_data(TensorData::new(rows, [b]), dev),
+            &grouped.ranges,
             tensor2(gather(&rollout.obs), b, od, dev),
             tensor2(gather(&rollout.next_obs), b, od, dev),
             tensor1(not_done, dev),
-        )?;
-        Ok(to_vec(f))
+        )?);
+        // Back to the order of `indices` (grouping is a stable sort; equal indices are equal).
+        Ok(indices
+            .iter()
+            .map(|i| f[rows.iter().position(|r| r == i).expect("a grouped row")])
+            .collect())
     }
 
     /// The end of outer episode t' (`after_learn`): `outer_steps` Adam steps on batches of
