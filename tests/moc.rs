@@ -1588,3 +1588,78 @@ fn evaluation_context_carries_the_evaluation_task_goal() {
         "memory read as now"
     );
 }
+
+/// Records the curriculum's statistics of every update.
+struct StatsLog(Vec<(u64, moc_api::LearnStats)>);
+
+impl moc_host::train::TrainObserver for StatsLog {
+    fn on_update(&mut self, env_steps: u64, stats: &moc_api::LearnStats) {
+        self.0.push((env_steps, stats.clone()));
+    }
+    fn show_progress(&self) -> bool {
+        false
+    }
+}
+
+/// A measurement (docs/moc.md), run with
+/// `cargo test --workspace --test moc -- --ignored --nocapture`: on the quickstart's point
+/// maze, the potential trained by the Bellman error of Q learns to cancel the sparse success
+/// reward (F at the success step near -1), which is why MOC with its reward curriculum loses to
+/// plain PPO there.
+#[test]
+#[ignore]
+fn measured_the_bellman_trained_potential_cancels_the_success_reward_on_point_maze() {
+    moc_plugins::link();
+    let mut results = vec![];
+    for modules in [
+        serde_json::json!([{"type": "reward-shaping"}]),
+        serde_json::json!([{"type": "subgoal"}, {"type": "initial-state"}, {"type": "reward-shaping"}, {"type": "abstract-memory"}]),
+    ] {
+        let spec = moc_host::train::RunSpec {
+            env: serde_json::json!({"type": "point-maze"}),
+            agent: serde_json::json!({"type": "ppo", "n_steps": 500}),
+            curriculum: Some(serde_json::json!({"type": "moc", "modules": modules})),
+            teacher: None,
+            budget: 30_000,
+            seed: 0,
+            n_envs: 4,
+            eval_every: 0,
+            eval_episodes: 0,
+            checkpoint_every: 0,
+        };
+        let mut log = StatsLog(vec![]);
+        moc_host::train::train(&spec, None, &mut log).unwrap();
+        println!("modules {modules}");
+        println!("env_steps success_rate F_mean F_at_success env_reward_at_success");
+        let get = |s: &moc_api::LearnStats, k: &str| s.get(k).copied().unwrap_or(f64::NAN);
+        for (steps, s) in log.0.iter().step_by(3) {
+            println!(
+                "{steps} {:.2} {:.4} {:.3} {:.2}",
+                get(s, "success_rate"),
+                get(s, "curriculum/moc/shaping_mean"),
+                get(s, "curriculum/moc/shaping_at_termination"),
+                get(s, "curriculum/moc/env_reward_at_termination"),
+            );
+        }
+        let f_at_success = |part: &[(u64, moc_api::LearnStats)]| {
+            let v: Vec<f64> = part
+                .iter()
+                .filter_map(|(_, s)| s.get("curriculum/moc/shaping_at_termination").copied())
+                .collect();
+            v.iter().sum::<f64>() / v.len() as f64
+        };
+        let n = log.0.len();
+        let (early, late) = (
+            f_at_success(&log.0[..n / 4]),
+            f_at_success(&log.0[3 * n / 4..]),
+        );
+        println!("mean F at success: first quarter {early:.3}, last quarter {late:.3}");
+        results.push((early, late));
+    }
+    for (early, late) in results {
+        assert!(
+            late < -0.2 && late < early - 0.1,
+            "F at success {early} -> {late}"
+        );
+    }
+}

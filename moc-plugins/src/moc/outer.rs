@@ -394,6 +394,27 @@ impl MocCurriculum {
             );
         }
         stats.insert("moc/outer_transitions".into(), eligible.len() as f64);
+        if self.shaping.is_some() {
+            // What the reward curriculum does to the task reward: F over all transitions, and
+            // F and the env reward at terminations (the point maze's success).
+            let mean = |v: &mut dyn Iterator<Item = f32>| {
+                let (s, n) = v.fold((0.0f64, 0usize), |(s, n), x| (s + x as f64, n + 1));
+                (n > 0).then(|| s / n as f64)
+            };
+            let ends = || (0..rollout.len()).filter(|&i| rollout.terminated[i]);
+            let all = mean(&mut rollout.shaping.iter().copied());
+            let f_end = mean(&mut ends().map(|i| rollout.shaping[i]));
+            let r_end = mean(&mut ends().map(|i| rollout.rewards[i] - rollout.shaping[i]));
+            for (key, v) in [
+                ("moc/shaping_mean", all),
+                ("moc/shaping_at_termination", f_end),
+                ("moc/env_reward_at_termination", r_end),
+            ] {
+                if let Some(v) = v {
+                    stats.insert(key.into(), v);
+                }
+            }
+        }
         self.records.clear();
         for copy in &mut self.copies {
             copy.current = None;
