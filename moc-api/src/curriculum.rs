@@ -111,8 +111,9 @@ impl BaseRnn {
         (y, h_next)
     }
 
-    /// The same step for one row on plain floats: `theta [P]`, `x [input]`, `h [hidden]`;
-    /// writes `y [output]` and `h' [hidden]` (no allocation: the rollout calls it every step).
+    /// The same step for one row on plain floats: `theta [P]`, `x [input]`, `h [hidden]` (an
+    /// empty `h` is the zero state, whose `h W_h` term is skipped); writes `y [output]` and
+    /// `h' [hidden]` (no allocation: the rollout calls it every step).
     pub fn step_values(
         &self,
         theta: &[f32],
@@ -125,7 +126,7 @@ impl BaseRnn {
         assert!(
             theta.len() == self.shape.param_count()
                 && x.len() == i
-                && h.len() == hd
+                && (h.is_empty() || h.len() == hd)
                 && y.len() == o
                 && h_next.len() == hd,
             "Base-RNN {:?}: wrong buffer sizes",
@@ -428,10 +429,16 @@ mod tests {
         swapped.extend_from_slice(&theta[..p]);
         let (y2, _) = rnn.step(
             tensor2(swapped, rows, p, &dev),
-            tensor2(x, rows, 3, &dev),
+            tensor2(x.clone(), rows, 3, &dev),
             tensor2(h, rows, 4, &dev),
         );
         assert_ne!(to_vec(y2)[..2], y[..2]);
+        // An empty hidden state is the zero state.
+        let (mut y0, mut h0) = (vec![0.0; 2], vec![0.0; 4]);
+        let (mut y1, mut h1) = (vec![0.0; 2], vec![0.0; 4]);
+        rnn.step_values(&theta[..p], &x[..3], &[], &mut y0, &mut h0);
+        rnn.step_values(&theta[..p], &x[..3], &[0.0; 4], &mut y1, &mut h1);
+        assert_eq!((y0, h0), (y1, h1));
         // One theta for all rows equals that theta repeated per row.
         let one = tensor2(theta[..p].to_vec(), 1, p, &dev);
         let (xs, hs) = (

@@ -32,10 +32,17 @@ struct Bellman {
 impl OuterObjective for Bellman {
     fn loss(&self, b: &OuterBatch, critic: &dyn Critic) -> Result<Tensor<1>> {
         let alpha = self.alpha.unwrap_or(b.entropy_coef);
-        let q = critic.q_value(b.obs.clone(), b.actions.clone(), b.context.clone());
         let (a_next, logp_next) =
             critic.sample_action(b.next_obs.clone(), b.context.clone(), b.seed);
-        let q_next = critic.q_value(b.next_obs.clone(), a_next, b.context.clone());
+        // Q(s, a, c) and Q(s', a', c) in one pass over 2B rows (half the ops of two passes).
+        let n = b.obs.dims()[0];
+        let q_both = critic.q_value(
+            Tensor::cat(vec![b.obs.clone(), b.next_obs.clone()], 0),
+            Tensor::cat(vec![b.actions.clone(), a_next], 0),
+            Tensor::cat(vec![b.context.clone(), b.context.clone()], 0),
+        );
+        let q = q_both.clone().slice(0..n);
+        let q_next = q_both.slice(n..2 * n);
         let soft_next = q_next - logp_next * alpha;
         let y = b.rewards.clone() + b.shaping.clone() + soft_next * b.not_done.clone() * b.gamma;
         let td = q - y;

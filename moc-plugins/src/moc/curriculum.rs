@@ -90,6 +90,8 @@ pub struct MocCurriculum {
     /// `(s, phi(s))` of each copy's last shaping call: `phi(s')` of one step is `phi(s)` of
     /// the next.
     pub(super) phi_cache: Vec<Option<(Vec<f32>, f32)>>,
+    /// Scratch hidden state of the potential's float Base-RNN.
+    pub(super) scratch: Vec<f32>,
 }
 
 impl MocCurriculum {
@@ -179,6 +181,7 @@ impl MocCurriculum {
             device,
             plain_params: None,
             phi_cache: vec![None; init.n_envs],
+            scratch: vec![],
         };
         if let Some(path) = me.config.pretrained.clone() {
             me.load_pretrained(&path)
@@ -267,8 +270,9 @@ impl MocCurriculum {
         space.clip(&space.from_unit(&u))
     }
 
-    /// `phi(s)` of copy `e`'s running potential, plain floats.
-    fn phi(&self, e: usize, s: &[f32]) -> Result<f32> {
+    /// `phi(s)` of copy `e`'s running potential, plain floats (`h_buf`: scratch of the
+    /// Base-RNN's hidden size).
+    fn phi_into(&self, e: usize, s: &[f32], h_buf: &mut [f32]) -> Result<f32> {
         let k = self
             .layout
             .potential
@@ -287,9 +291,9 @@ impl MocCurriculum {
                 self.layout.obs_dim
             )));
         }
-        let hidden = slot.base.shape.hidden;
-        let (zeros, mut h, mut y) = (vec![0.0; hidden], vec![0.0; hidden], [0.0f32]);
-        slot.base.step_values(theta, s, &zeros, &mut y, &mut h);
+        let mut y = [0.0f32];
+        // From the zero hidden state (the empty slice): a function of the state alone.
+        slot.base.step_values(theta, s, &[], &mut y, h_buf);
         let map = self
             .shaping
             .expect("a potential module implies shaping")
@@ -297,14 +301,14 @@ impl MocCurriculum {
         Ok(map.apply(y[0]))
     }
 
-    /// `phi(s)` through the per-copy cache.
-    fn cached_phi(&mut self, e: usize, s: &[f32]) -> Result<f32> {
-        if let Some((cached, v)) = &self.phi_cache[e]
-            && cached[..] == *s
-        {
-            return Ok(*v);
-        }
-        self.phi(e, s)
+    /// `phi(s)` of copy `e`'s running potential.
+    fn phi(&self, e: usize, s: &[f32]) -> Result<f32> {
+        let k = self
+            .layout
+            .potential
+            .expect("called with a potential module");
+        let mut h = vec![0.0; self.layout.slots[k].base.shape.hidden];
+        self.phi_into(e, s, &mut h)
     }
 }
 
@@ -398,9 +402,34 @@ impl Curriculum for MocCurriculum {
             return Ok(0.0);
         };
         let e = self.copy_index(env_index)?;
-        let phi_s = self.cached_phi(e, obs)?;
-        let phi_next = self.phi(e, next_obs)?;
-        self.phi_cache[e] = Some((next_obs.to_vec(), phi_next));
+        let mut h = std::mem::take(&mut self.scratch);
+        if h.is_empty() {
+            let k = self
+                .layout
+                .potential
+                .expect("shaping implies a potential module");
+            h = vec![0.0; self.layout.slots[k].base.shape.hidden];
+        }
+        // phi(s') of one step is phi(s) of the next: one Base-RNN step per env step.
+        let cached = match &self.phi_cache[e] {
+            Some((s, v)) if s[..] == *obs => Some(*v),
+            _ => None,
+        };
+        let phi_s = match cached {
+            Some(v) => Ok(v),
+            None => self.phi_into(e, obs, &mut h),
+        };
+        let phi_next = phi_s.and_then(|p| Ok((p, self.phi_into(e, next_obs, &mut h)?)));
+        self.scratch = h;
+        let (phi_s, phi_next) = phi_next?;
+        match &mut self.phi_cache[e] {
+            Some((s, v)) => {
+                s.clear();
+                s.extend_from_slice(next_obs);
+                *v = phi_next;
+            }
+            slot => *slot = Some((next_obs.to_vec(), phi_next)),
+        }
         Ok(shaping.term(phi_s, phi_next, terminated))
     }
 
