@@ -127,6 +127,7 @@ fn init(gamma: f32, entropy_coef: f32) -> CurriculumInit {
         gamma,
         entropy_coef,
         seed: 7,
+        run_id: String::new(),
     }
 }
 
@@ -832,6 +833,7 @@ fn inside_the_trainer_the_agent_learns_from_env_reward_plus_f_step_by_step() {
         eval_every: 0,
         eval_episodes: 0,
         checkpoint_every: 0,
+        run_id: String::new(),
     };
     moc_host::train::train(&spec, None, &mut moc_host::train::NoObserver).unwrap();
     let calls = SHAPING_CALLS.lock().unwrap();
@@ -1355,8 +1357,9 @@ fn metrics_and_visits(dir: &std::path::Path) -> Vec<(String, String, String)> {
 }
 
 /// Catches any part of MOC's state a resume loses: a `moc run` of MOC with PPO, killed with
-/// SIGKILL after its first checkpoint and run again, ends with the metrics and planned goals
-/// of an uninterrupted run.
+/// SIGKILL after its first checkpoint and continued with `--resume`, ends with the metrics and
+/// planned goals of an uninterrupted run (uses the built `moc` binary: `cargo build
+/// --workspace` first).
 #[test]
 fn a_moc_run_killed_after_a_checkpoint_resumes_to_the_metrics_of_an_uninterrupted_one() {
     use std::process::Command;
@@ -1421,13 +1424,12 @@ curriculum = { type = "moc", outer_lr = 1e-2 }
         !status.contains("done"),
         "the run finished before the kill: {status}"
     );
-    assert!(
-        Command::new(&bin)
-            .args(args(&killed))
-            .status()
-            .unwrap()
-            .success()
-    );
+    let resumed = Command::new(&bin)
+        .args(args(&killed))
+        .arg("--resume")
+        .status()
+        .unwrap();
+    assert!(resumed.success());
     assert!(
         Command::new(&bin)
             .args(args(&whole))
@@ -1517,7 +1519,8 @@ fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
     moc_plugins::link();
     let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/manifests");
     let tmp = tempfile::tempdir().unwrap();
-    let saved = tmp.path().join("memory.json").display().to_string();
+    let dir = format!("{}/", tmp.path().display());
+    let saved = tmp.path().join("memory.point-maze__pretrain__s0.json");
     let tiny = |name: &str| {
         std::fs::read_to_string(docs.join(name))
             .unwrap()
@@ -1528,11 +1531,17 @@ fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
                 "n_steps = 512, batch_size = 256",
                 "n_steps = 64, batch_size = 128",
             )
-            .replace("runs/memory-pretraining/memory.json", &saved)
+            .replace("runs/memory-pretraining/", &dir)
     };
     let mut ran = vec![];
     // Stage 1 (pre-training) first: stage 2's entry starts from the file it writes.
-    for name in ["memory-pretraining.toml", "ablations.toml"] {
+    for name in [
+        "memory-pretraining.toml",
+        "memory-pretrained.toml",
+        "ablations.toml",
+    ] {
+        // Stage 2 validates (its learners built) once stage 1 has written its file.
+        moc_host::runner::prepare(name, &tiny(name), &docs).unwrap_or_else(|e| panic!("{e}"));
         let manifest = moc_host::runner::manifest::parse(name, &tiny(name), &docs)
             .unwrap_or_else(|e| panic!("{e}"));
         for plan in &manifest.expand().runs {
@@ -1557,7 +1566,7 @@ fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
             ran.push(plan.method.clone());
         }
     }
-    assert!(std::path::Path::new(&saved).exists());
+    assert!(saved.exists(), "stage 1 wrote {}", saved.display());
     for want in [
         "pretrain",
         "moc",
@@ -1567,7 +1576,7 @@ fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
     ] {
         assert!(ran.iter().any(|m| m == want), "{want} in {ran:?}");
     }
-    assert_eq!(ran.len(), 1 + 16, "every entry");
+    assert_eq!(ran.len(), 1 + 2 + 15, "every entry");
 }
 
 /// Catches an evaluation context that keeps a training subgoal.
@@ -1626,6 +1635,7 @@ fn measured_the_bellman_trained_potential_cancels_the_success_reward_on_point_ma
             eval_every: 0,
             eval_episodes: 0,
             checkpoint_every: 0,
+            run_id: String::new(),
         };
         let mut log = StatsLog(vec![]);
         moc_host::train::train(&spec, None, &mut log).unwrap();

@@ -202,6 +202,7 @@ fn native_module_builds_and_declares_its_shape_in_process() {
         gamma: 0.99,
         entropy_coef: 0.0,
         seed: 1,
+        run_id: String::new(),
     };
     let mut moc = moc_plugins::moc::MocCurriculum::new(
         moc_plugins::moc::MocConfig {

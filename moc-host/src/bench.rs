@@ -31,11 +31,12 @@ pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
     })
 }
 
-/// Runs a benchmark.
-pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
-    match args.which.as_str() {
-        "ppo" => bench_ppo(&args.env, args.steps),
-        "moc-overhead" => bench_moc_overhead(&args.env, args.steps, args.repeats),
+/// Runs benchmark `which` (`ppo`, `moc-overhead`) on `env` for `steps` env steps;
+/// `moc-overhead` measures `repeats` alternating pairs.
+pub fn cli_bench(which: &str, env: &str, steps: u64, repeats: usize) -> anyhow::Result<()> {
+    match which {
+        "ppo" => bench_ppo(env, steps),
+        "moc-overhead" => bench_moc_overhead(env, steps, repeats),
         other => anyhow::bail!("unknown benchmark `{other}` (available: ppo, moc-overhead)"),
     }
 }
@@ -217,5 +218,6 @@ fn bench_spec(
         eval_every: 0,
         eval_episodes: 0,
         checkpoint_every: 0,
+        run_id: String::new(),
     }
 }

@@ -7,7 +7,9 @@ pub mod cli;
 pub mod envcmd;
 pub mod fsutil;
 pub mod report;
+pub mod runlog;
 pub mod runner;
+pub mod slurm;
 pub mod train;
 
 /// Force-links the built-in plugin crates so their registrations exist in this binary.

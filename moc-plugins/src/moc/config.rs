@@ -57,7 +57,9 @@ pub struct MocConfig {
     pub fixed_initial_state: Option<Vec<f32>>,
     /// Start from the Hyper-RNN and memory saved by another run (`save_to` of that run).
     pub pretrained: Option<String>,
-    /// Save the Hyper-RNN and memory here after every outer step (atomic write).
+    /// Save the Hyper-RNN and memory here after every outer step (atomic write); the file
+    /// name carries the run id (`CurriculumInit::run_path`: `hyper.json` ->
+    /// `hyper.RUN_ID.json`, or `{run}` replaced).
     pub save_to: Option<String>,
 }
 

@@ -99,6 +99,11 @@ impl MocCurriculum {
     /// slots, draws the generator's parameters and each copy's memory.
     pub fn new(config: MocConfig, init: &CurriculumInit) -> Result<Self> {
         config.check()?;
+        // Every run of a sweep saves to its own file.
+        let config = MocConfig {
+            save_to: config.save_to.map(|p| init.run_path(&p)),
+            ..config
+        };
         if init.n_envs == 0 {
             return Err(MocError::invalid("moc: n_envs must be at least 1"));
         }
