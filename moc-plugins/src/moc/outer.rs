@@ -28,6 +28,8 @@ use super::curriculum::MocCurriculum;
 struct Grouped {
     /// Rollout indices, each generation's contiguous.
     rows: Vec<usize>,
+    /// Where each row came from in the caller's `indices`.
+    positions: Vec<usize>,
     /// Generation ids, in group order.
     tags: Vec<u64>,
     /// Group of each row.
@@ -102,8 +104,10 @@ impl MocCurriculum {
                 .position(|t| *t == rollout.tags[i])
                 .expect("listed")
         };
-        let mut rows = indices.to_vec();
-        rows.sort_by_key(|&i| gen_of(i)); // stable: keeps the sampled order within a generation
+        // Positions in `indices`, stably sorted by generation (the sampled order within one).
+        let mut positions: Vec<usize> = (0..indices.len()).collect();
+        positions.sort_by_key(|&p| gen_of(indices[p]));
+        let rows: Vec<usize> = positions.iter().map(|&p| indices[p]).collect();
         let gen_of_row: Vec<usize> = rows.iter().map(|&i| gen_of(i)).collect();
         let ranges = (0..tags.len())
             .map(|j| {
@@ -113,6 +117,7 @@ impl MocCurriculum {
             .collect();
         Ok(Grouped {
             rows,
+            positions,
             tags,
             gen_of_row,
             ranges,
@@ -359,11 +364,12 @@ impl MocCurriculum {
             tensor2(gather(&rollout.next_obs), b, od, dev),
             tensor1(not_done, dev),
         )?);
-        // Back to the order of `indices` (grouping is a stable sort; equal indices are equal).
-        Ok(indices
-            .iter()
-            .map(|i| f[rows.iter().position(|r| r == i).expect("a grouped row")])
-            .collect())
+        // Back to the order of `indices`.
+        let mut out = vec![0.0; b];
+        for (j, &p) in grouped.positions.iter().enumerate() {
+            out[p] = f[j];
+        }
+        Ok(out)
     }
 
     /// The end of outer episode t' (`after_learn`): `outer_steps` Adam steps on batches of
