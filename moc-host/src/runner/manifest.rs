@@ -3,7 +3,7 @@
 //! its expansion into runs.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use moc_api::registry::{PluginKind, typed_config, typed_config_at};
 use moc_api::{AgentConfig, CurriculumConfig, EnvConfig, EnvSpec, TeacherConfig};
@@ -793,17 +793,11 @@ pub fn merge(base: &Value, over: &Value) -> Value {
     }
 }
 
+/// Loads a native library (a library already loaded, e.g. by `--plugin`, is not loaded again).
 fn load_native(path: &Path) -> Result<(), String> {
-    use std::sync::Mutex;
-    static LOADED: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
-    let canon = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
-    let mut loaded = LOADED.lock().unwrap_or_else(|e| e.into_inner());
-    if loaded.contains(&canon) {
-        return Ok(());
-    }
-    moc_api::native::host::load_plugin(path).map_err(|e| e.to_string())?;
-    loaded.push(canon);
-    Ok(())
+    moc_api::native::host::load_plugin(path)
+        .map(|_| ())
+        .map_err(|e| e.to_string())
 }
 
 /// How many points [`sweep_points`] gives (without making them).
