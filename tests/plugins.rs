@@ -74,6 +74,14 @@ fn toml_to_json(text: &str) -> serde_json::Value {
     serde_json::to_value(value).expect("TOML maps to JSON")
 }
 
+/// A task of the fake env's own distribution (what the trainer passes to `begin_episode`).
+fn fake_target() -> TaskSpec {
+    let env = moc_api::testkit::FakeEnv::new(Default::default()).unwrap();
+    let mut rng =
+        <moc_api::rand_chacha::ChaCha8Rng as moc_api::rand::SeedableRng>::seed_from_u64(0);
+    env.sample_task(&mut rng)
+}
+
 fn fake_spec() -> moc_api::EnvSpec {
     moc_api::testkit::FakeEnv::new(Default::default())
         .unwrap()
@@ -795,7 +803,7 @@ fn native_context_module_builds_declares_its_shape_and_runs_inside_moc() {
     let mut moc =
         moc_curriculum(json!([{ "type": "subgoal" }, { "type": "hello-curriculum", "width": 3 }]));
     assert_eq!(moc.context_dim(), 2 + 3);
-    let plan = moc.begin_episode(0, &TaskSpec::default()).unwrap();
+    let plan = moc.begin_episode(0, &fake_target()).unwrap();
     let hello = &plan.context[2..];
     assert!(
         hello.iter().all(|v| v.abs() < 1.0) && hello.iter().any(|v| *v != 0.0),
@@ -817,15 +825,55 @@ fn native_potential_module_reads_the_state_and_shapes_rewards_inside_moc() {
     assert_eq!(module.input(), moc_api::BaseInput::State);
     moc_api::testkit::check_module(module.as_ref(), &fake_spec()).unwrap();
 
-    // Inside MOC the shaping term is a function of (s, s'): it changes with the next state.
-    let mut moc = moc_curriculum(json!([{ "type": "subgoal" }, { "type": "hello-potential" }]));
-    moc.begin_episode(0, &TaskSpec::default()).unwrap();
+    // Inside MOC the native potential is evaluated on each state and shapes with the
+    // potential-based F = gamma Phi(s') - Phi(s), Phi(terminal) = 0 (a native adapter that
+    // read the last final observation, or a curriculum refusing it, fails here).
+    moc_plugins::link();
+    let gamma = 0.9;
+    let mut moc = moc_plugins::moc::MocCurriculum::new(
+        moc_plugins::moc::MocConfig {
+            modules: vec![
+                json!({ "type": "subgoal" }),
+                json!({ "type": "hello-potential" }),
+            ],
+            ..Default::default()
+        },
+        &CurriculumInit {
+            env: fake_spec(),
+            n_envs: 1,
+            gamma,
+            entropy_coef: 0.0,
+            seed: 1,
+            run_id: String::new(),
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        moc_api::Curriculum::context_dim(&moc),
+        2,
+        "a potential adds nothing to the context"
+    );
+    moc_api::Curriculum::begin_episode(&mut moc, 0, &fake_target()).unwrap();
     let s = [0.1, -0.2, 0.5, 0.5];
-    let f: Vec<f32> = [[0.2, -0.1, 0.5, 0.5], [-0.9, 0.8, 0.5, 0.5]]
-        .iter()
-        .map(|next| moc.shaping(0, &s, next, false).unwrap())
-        .collect();
-    assert!(f.iter().all(|v| v.is_finite()) && f[0] != f[1], "{f:?}");
+    let phi =
+        |moc: &moc_plugins::moc::MocCurriculum, x: &[f32]| moc.potential(0, x).unwrap().unwrap();
+    let mut f = vec![];
+    for next in [[0.2, -0.1, 0.5, 0.5], [-0.9, 0.8, 0.5, 0.5]] {
+        let got = moc_api::Curriculum::shaping(&mut moc, 0, &s, &next, false).unwrap();
+        let want = gamma * phi(&moc, &next) - phi(&moc, &s);
+        assert!(
+            (got - want).abs() < 1e-6,
+            "F {got} vs gamma Phi(s') - Phi(s) = {want}"
+        );
+        f.push(got);
+    }
+    assert!(f[0] != f[1], "F depends on the next state: {f:?}");
+    let at_end =
+        moc_api::Curriculum::shaping(&mut moc, 0, &s, &[0.2, -0.1, 0.5, 0.5], true).unwrap();
+    assert!(
+        (at_end + phi(&moc, &s)).abs() < 1e-6,
+        "Phi(terminal) = 0: {at_end}"
+    );
 
     // And a whole run trains with it (outer updates through the native potential).
     let spec = RunSpec {
