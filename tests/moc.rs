@@ -1567,16 +1567,68 @@ fn every_ablation_runs_a_few_outer_episodes_on_point_maze_from_the_manifest() {
         }
     }
     assert!(saved.exists(), "stage 1 wrote {}", saved.display());
+    // The paper's method names, as docs/manifests/paper-claims.toml uses them.
     for want in [
         "pretrain",
         "moc",
         "moc-paper",
+        "memory-minus",
+        "memory-hyper-minus",
+        "goal-plus",
+        "rand-init",
+        "fix-init",
+        "random",
         "moc-pretrained-memory",
         "ppo",
     ] {
         assert!(ran.iter().any(|m| m == want), "{want} in {ran:?}");
     }
-    assert_eq!(ran.len(), 1 + 2 + 15, "every entry");
+    assert_eq!(ran.len(), 1 + 2 + 16, "every entry");
+}
+
+/// Catches a claim about a method no manifest entry defines (the paper's sweep is built from
+/// the ablations manifest's entries): every `method` and `than` of
+/// docs/manifests/paper-claims.toml names an entry of docs/manifests/ablations.toml.
+#[test]
+fn every_method_of_the_paper_claims_is_an_entry_of_the_ablations_manifest() {
+    let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/manifests");
+    let read = |name: &str| -> toml::Value {
+        toml::from_str(&std::fs::read_to_string(docs.join(name)).unwrap()).unwrap()
+    };
+    let entries: Vec<String> = read("ablations.toml")["methods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["name"].as_str().unwrap().to_string())
+        .collect();
+    let mut named = vec![];
+    for claim in read("paper-claims.toml")["claims"].as_array().unwrap() {
+        named.push(claim["method"].as_str().unwrap().to_string());
+        if let Some(than) = claim.get("than") {
+            named.extend(
+                than.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|t| t.as_str().unwrap().into()),
+            );
+        }
+    }
+    for want in [
+        "moc",
+        "memory-minus",
+        "memory-hyper-minus",
+        "goal-plus",
+        "rand-init",
+        "fix-init",
+    ] {
+        assert!(named.iter().any(|n| n == want), "the claims name {want}");
+    }
+    for name in &named {
+        assert!(
+            entries.contains(name),
+            "claimed method `{name}` not in ablations.toml: {entries:?}"
+        );
+    }
 }
 
 /// Catches an evaluation context that keeps a training subgoal.
