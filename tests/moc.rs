@@ -1475,6 +1475,29 @@ fn a_fifth_module_gets_its_own_one_hot_slot_without_host_change() {
     assert!(grads[head].as_ref().unwrap().iter().any(|g| *g != 0.0));
 }
 
+/// Catches an outer batch that takes transitions of another outer episode: rows tagged with a
+/// previous outer episode's generation (episodes that began under the old parameters) or with
+/// tag 0 (a target after repeated rejections) are left out, every other row is kept.
+#[test]
+fn the_outer_batch_holds_exactly_the_rows_tagged_with_this_outer_episodes_generations() {
+    let mut m = moc(MocConfig::default());
+    let mut agent = agent(m.context_dim());
+    let old = inner_loop(&mut m, &mut agent, 12);
+    assert_eq!(m.eligible_transitions(&old).unwrap().len(), old.len());
+    m.after_learn(&mut agent, &old).unwrap();
+    assert!(
+        m.eligible_transitions(&old).unwrap().is_empty(),
+        "the previous outer episode's rows after its outer step"
+    );
+    let mut now = inner_loop(&mut m, &mut agent, 12);
+    assert!(now.tags.iter().all(|t| !old.tags.contains(t)), "fresh ids");
+    for i in (0..now.len()).step_by(3) {
+        now.tags[i] = if i % 2 == 0 { old.tags[i] } else { 0 };
+    }
+    let want: Vec<usize> = (0..now.len()).filter(|i| i % 3 != 0).collect();
+    assert_eq!(m.eligible_transitions(&now).unwrap(), want);
+}
+
 /// Catches an ablation that still uses the Hyper-RNN.
 #[test]
 fn independent_curricula_ablation_trains_its_own_base_rnn_parameters() {
