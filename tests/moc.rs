@@ -1440,7 +1440,17 @@ curriculum = { type = "moc", outer_lr = 1e-2 }
     let (k, w) = (metrics_and_visits(&killed), metrics_and_visits(&whole));
     assert_eq!(w[0].1.lines().count(), 1 + 8, "header and 8 evaluations");
     assert!(w[0].2.lines().count() > 10, "planned goals recorded");
-    assert_eq!(k, w);
+    assert_eq!(k.len(), w.len());
+    for (k, w) in k.iter().zip(&w) {
+        assert_eq!((&k.0, &k.1), (&w.0, &w.1), "run and metrics");
+        // The visit logs are long: name the first line that differs.
+        let first = k.2.lines().zip(w.2.lines()).position(|(a, b)| a != b);
+        assert!(
+            first.is_none() && k.2.lines().count() == w.2.lines().count(),
+            "{}: planned goals differ from line {first:?}",
+            k.0
+        );
+    }
 }
 
 // ---------------------------------------------------------------------------------------
