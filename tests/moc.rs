@@ -92,6 +92,26 @@ impl CurriculumModule for Probe {
                 phi: col() * col(),
                 mu: 0.9,
             },
+            // A goal on the build-time dry run (zero outputs), something else afterwards.
+            "fickle-context" | "fickle-potential" => {
+                let zero = y
+                    .clone()
+                    .into_data()
+                    .to_vec::<f32>()
+                    .unwrap()
+                    .iter()
+                    .all(|v| *v == 0.0);
+                if zero {
+                    ModuleEffect::Goal(unit_to_box(row().tanh(), TaskTarget::Goal.space(env)?))
+                } else if self.0.effect == "fickle-context" {
+                    ModuleEffect::Context(row().tanh())
+                } else {
+                    ModuleEffect::Potential {
+                        phi: col(),
+                        mu: 0.9,
+                    }
+                }
+            }
             other => return Err(MocError::invalid(format!("test/probe: effect {other}"))),
         })
     }
@@ -1134,7 +1154,8 @@ fn module_combinations_are_checked_when_the_curriculum_is_built() {
 // ---------------------------------------------------------------------------------------
 
 /// Catches fallbacks: `hidden = 0` used as 1, a wrong-length final observation or context
-/// used as zeros, a checkpoint with a missing counter restored as 0.
+/// used as zeros, an effect of another kind than at build time used anyway, a checkpoint with a
+/// missing counter restored as 0.
 #[test]
 fn bad_values_are_errors_not_fallbacks() {
     for (config, want) in [
@@ -1192,6 +1213,24 @@ fn bad_values_are_errors_not_fallbacks() {
         err.contains("final observation of env copy 0 has 3 values"),
         "{err}"
     );
+    // A module whose effect at run time is another kind than at build time.
+    for (effect, want) in [
+        (
+            "fickle-context",
+            "built as a goal (Goal(2)), now returns a context",
+        ),
+        (
+            "fickle-potential",
+            "unexpected effect: a potential from a per-episode module",
+        ),
+    ] {
+        let mut m = moc(modules(&[probe("test/fickle", "final", effect, 2)]));
+        let err = m.begin_episode(0, &target(0)).unwrap_err().to_string();
+        assert!(
+            err.contains("moc.modules[0] (test/fickle)") && err.contains(want),
+            "{effect}: {err}"
+        );
+    }
     // A rollout whose contexts have another width than the curriculum's.
     let mut m = moc(MocConfig::default());
     let mut agent = agent(m.context_dim());
