@@ -94,11 +94,7 @@ impl CurriculumModule for Probe {
             },
             // A goal on the build-time dry run (zero outputs), something else afterwards.
             "fickle-context" | "fickle-potential" => {
-                let zero = y
-                    .clone()
-                    .into_data()
-                    .to_vec::<f32>()
-                    .unwrap()
+                let zero = moc_api::backend::to_vec(y.clone())
                     .iter()
                     .all(|v| *v == 0.0);
                 if zero {
