@@ -1016,8 +1016,9 @@ fn every_shipped_manifest_validates() {
         if path.extension().is_some_and(|x| x == "toml") {
             let text = std::fs::read_to_string(&path).unwrap();
             let file = path.display().to_string();
-            // The claims file is not a sweep manifest.
-            if text.contains("[[claims]]") {
+            // The claims file is not a sweep manifest; stage 2 of the memory pre-training
+            // needs the file stage 1 writes (tests/moc.rs validates it after running stage 1).
+            if text.contains("[[claims]]") || text.contains("pretrained =") {
                 continue;
             }
             moc_host::runner::prepare(&file, &text, &dir).unwrap_or_else(|e| panic!("{e}"));

@@ -227,6 +227,9 @@ pub struct BenchArgs {
     /// Env steps for the training benchmarks.
     #[arg(long, default_value_t = 20_000)]
     pub steps: u64,
+    /// Repeated measurements (`moc-overhead`: alternating PPO / MOC pairs).
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
 }
 
 /// Exit status when some runs of a sweep failed (the report lists them); invalid input and I/O
@@ -304,7 +307,9 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Train(args) => train(args)?,
         Command::Run(args) => return run_manifest(&args),
         Command::Report(args) => report(args)?,
-        Command::Bench(args) => crate::bench::cli_bench(&args.which, &args.env, args.steps)?,
+        Command::Bench(args) => {
+            crate::bench::cli_bench(&args.which, &args.env, args.steps, args.repeats)?
+        }
         Command::Slurm(args) => slurm_command(args, cli.plugins)?,
     }
     Ok(ExitCode::SUCCESS)

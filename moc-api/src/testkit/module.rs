@@ -52,7 +52,7 @@ pub fn check_module(module: &dyn CurriculumModule, env: &EnvSpec) -> Result<()> 
         &dev,
     )
     .require_grad();
-    let base = BaseRnn::from_flat(theta.clone(), shape)?;
+    let base = BaseRnn::new(shape);
     let rows = match module.input() {
         BaseInput::State => STATE_ROWS,
         BaseInput::LastFinalObservation => 1,
@@ -62,7 +62,12 @@ pub fn check_module(module: &dyn CurriculumModule, env: &EnvSpec) -> Result<()> 
         .collect();
     let run = || {
         let h0 = Tensor::zeros([rows, shape.hidden], &dev);
-        let (y, _) = base.step(tensor2(x.clone(), rows, shape.input, &dev), h0);
+        // One generated theta_b shared by every row (`[1, P]`).
+        let (y, _) = base.step(
+            theta.clone().unsqueeze_dim::<2>(0),
+            tensor2(x.clone(), rows, shape.input, &dev),
+            h0,
+        );
         module.effect(env, y)
     };
     let effect = run()?;
