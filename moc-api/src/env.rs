@@ -218,10 +218,15 @@ pub trait EnvConfig: Send + Sync + std::fmt::Debug {
     fn build(&self) -> Result<Box<dyn Environment>>;
 }
 
-/// `N` copies of one environment stepped together.
+/// `N` copies of one environment stepped together, on one thread or several.
+///
+/// With `threads > 1` ([`VecEnv::set_threads`]) the copies are stepped in parallel on a pool
+/// owned by this `VecEnv`. Each copy is stepped by exactly one thread and the results are
+/// collected in copy order, so the steps are the same bits whatever the thread count.
 pub struct VecEnv {
     envs: Vec<Box<dyn Environment>>,
     spec: EnvSpec,
+    pool: Option<rayon::ThreadPool>,
 }
 
 impl VecEnv {
@@ -232,7 +237,11 @@ impl VecEnv {
         }
         let envs = (0..n).map(|_| config.build()).collect::<Result<Vec<_>>>()?;
         let spec = envs[0].spec().clone();
-        Ok(Self { envs, spec })
+        Ok(Self {
+            envs,
+            spec,
+            pool: None,
+        })
     }
 
     /// Wraps existing copies (all must share one spec).
@@ -246,7 +255,41 @@ impl VecEnv {
                 "VecEnv copies have different specs",
             ));
         }
-        Ok(Self { envs, spec })
+        Ok(Self {
+            envs,
+            spec,
+            pool: None,
+        })
+    }
+
+    /// Steps the copies on `threads` threads from now on (1: the calling thread alone). An
+    /// error for 0 or for more threads than copies (a thread without a copy never works).
+    pub fn set_threads(&mut self, threads: usize) -> Result<()> {
+        if threads == 0 || threads > self.envs.len() {
+            return Err(crate::MocError::invalid(format!(
+                "env_threads = {threads}: expected 1..={} (one thread per env copy at most; \
+                 n_envs = {})",
+                self.envs.len(),
+                self.envs.len()
+            )));
+        }
+        self.pool = if threads == 1 {
+            None
+        } else {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(|i| format!("moc-env-{i}"))
+                    .build()
+                    .map_err(|e| crate::MocError::invalid(format!("env threads: {e}")))?,
+            )
+        };
+        Ok(())
+    }
+
+    /// Threads stepping the copies.
+    pub fn threads(&self) -> usize {
+        self.pool.as_ref().map_or(1, |p| p.current_num_threads())
     }
 
     /// Number of copies.
@@ -270,8 +313,10 @@ impl VecEnv {
     }
 
     /// Steps every copy with its slice of `actions` (`len() * action_dim` values, copy-major).
-    /// An error names the copy that failed.
+    /// An error names the copy that failed (the first in copy order; with several threads the
+    /// other copies may have been stepped).
     pub fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>> {
+        use rayon::prelude::*;
         let a = self.spec.action.dim();
         if actions.len() != a * self.envs.len() {
             return Err(crate::MocError::invalid(format!(
@@ -281,15 +326,30 @@ impl VecEnv {
                 self.envs.len()
             )));
         }
-        self.envs
-            .iter_mut()
-            .zip(actions.chunks_exact(a))
-            .enumerate()
-            .map(|(i, (env, act))| {
-                env.step(act)
-                    .map_err(|e| e.context(format!("env copy {i}")))
-            })
-            .collect()
+        let step = |(i, (env, act)): (usize, (&mut Box<dyn Environment>, &[f32]))| {
+            env.step(act)
+                .map_err(|e| e.context(format!("env copy {i}")))
+        };
+        match &self.pool {
+            None => self
+                .envs
+                .iter_mut()
+                .zip(actions.chunks_exact(a))
+                .enumerate()
+                .map(step)
+                .collect(),
+            Some(pool) => {
+                let envs = &mut self.envs;
+                let steps: Vec<Result<Step>> = pool.install(|| {
+                    envs.par_iter_mut()
+                        .zip(actions.par_chunks_exact(a))
+                        .enumerate()
+                        .map(step)
+                        .collect()
+                });
+                steps.into_iter().collect()
+            }
+        }
     }
 
     /// Copy `i`.

@@ -1,18 +1,126 @@
-//! `moc bench ...`: benchmarks printed as ratios against a reference.
+//! `moc bench ...`: benchmarks printed as ratios against a reference measured in the same
+//! command.
 //!
-//! `moc bench ppo --env classic/pendulum --steps N`: PPO training env-steps per second
-//! (rollout + update, one thread) with RL-Zoo's Pendulum-v1 settings (n_envs 4, n_steps 1024,
-//! gae_lambda 0.95, gamma 0.9, n_epochs 10, lr 1e-3, clip 0.2, SB3's batch 64 and
-//! max_grad_norm 0.5), next to Stable-Baselines3 2.9's ~1,100 env-steps/s on one thread of
-//! this kind of machine.
+//! `moc bench ppo [--peer] [--pairs K] [--steps N] [--set KEY=VALUE]...`: PPO training
+//! env-steps per second (rollout + update, one thread) with RL-Zoo's Pendulum-v1 settings and
+//! SB3's defaults and MlpPolicy (see [`rl_zoo_pendulum_agent`]). With `--peer`, each of the
+//! `K` repeats is a pair run back to back: Stable-Baselines3 on the same settings
+//! (`PEERS/run.sh sb3_pendulum_speed.py N`, one thread), then moc; the summary is min / median
+//! / max of each side and of the per-pair ratio, with the machine's load before and after.
+//!
+//! The shared helpers ([`Samples`], [`load_average`], [`run_peer`]) serve every benchmark.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::Context;
 
 use crate::train::{NoObserver, RunSpec, train};
 
-/// SB3 2.9 PPO (PyTorch CPU, one thread, MlpPolicy) on Pendulum-v1 with the settings above.
-pub const SB3_PPO_PENDULUM_STEPS_PER_SECOND: f64 = 1100.0;
+/// Repeated measurements of one figure.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Samples(pub Vec<f64>);
 
-/// The RL-Zoo Pendulum-v1 PPO config (with SB3's defaults where RL-Zoo sets none), as `ppo`
-/// agent JSON.
+impl Samples {
+    /// `(min, median, max)` (the median of an even count is the mean of the middle two);
+    /// NaNs for no sample.
+    pub fn min_median_max(&self) -> (f64, f64, f64) {
+        let mut v = self.0.clone();
+        if v.is_empty() {
+            return (f64::NAN, f64::NAN, f64::NAN);
+        }
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let median = if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        };
+        (v[0], median, v[n - 1])
+    }
+
+    /// `"min / median / max"` with the given number of decimals.
+    pub fn show(&self, decimals: usize) -> String {
+        let (lo, mid, hi) = self.min_median_max();
+        format!("{lo:.decimals$} / {mid:.decimals$} / {hi:.decimals$}")
+    }
+
+    /// `{"min", "median", "max", "samples"}` as JSON.
+    pub fn json(&self) -> serde_json::Value {
+        let (lo, mid, hi) = self.min_median_max();
+        serde_json::json!({ "min": lo, "median": mid, "max": hi, "samples": self.0 })
+    }
+}
+
+/// The 1, 5 and 15 minute load averages (`/proc/loadavg`), or `None` where unavailable.
+pub fn load_average() -> Option<[f64; 3]> {
+    let s = std::fs::read_to_string("/proc/loadavg").ok()?;
+    let mut it = s.split_whitespace().map(|x| x.parse::<f64>().ok());
+    Some([it.next()??, it.next()??, it.next()??])
+}
+
+/// `"load 1.23 / 0.98 / 0.75 (1 / 5 / 15 min, N cores)"`.
+pub fn show_load(load: Option<[f64; 3]>) -> String {
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    match load {
+        Some([a, b, c]) => format!("load {a:.2} / {b:.2} / {c:.2} (1 / 5 / 15 min, {cores} cores)"),
+        None => format!("load unknown ({cores} cores)"),
+    }
+}
+
+/// The peers directory: `--peers DIR`, else `$MOC_PEERS`, else `../shared/peers` (the
+/// team's layout, from the repository root).
+pub fn peers_dir(arg: Option<&Path>) -> PathBuf {
+    arg.map(Path::to_path_buf)
+        .or_else(|| std::env::var_os("MOC_PEERS").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("../shared/peers"))
+}
+
+/// Runs `PEERS/run.sh SCRIPT ARGS...` (the peer venv, one thread) and returns its stdout; an
+/// error names the script and shows the end of its stderr.
+pub fn run_peer(peers: &Path, script: &str, args: &[String]) -> anyhow::Result<String> {
+    let run = peers.join("run.sh");
+    if !run.exists() {
+        anyhow::bail!(
+            "{}: no peer runner (pass --peers DIR or set MOC_PEERS to the directory holding \
+             run.sh and {script})",
+            run.display()
+        );
+    }
+    let out = Command::new(&run)
+        .arg(script)
+        .args(args)
+        .output()
+        .with_context(|| format!("cannot start {}", run.display()))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        let tail: Vec<&str> = err.lines().rev().take(5).collect();
+        anyhow::bail!(
+            "peer {script} failed ({}): {}",
+            out.status,
+            tail.into_iter().rev().collect::<Vec<_>>().join(" | ")
+        );
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+/// The number on the last non-empty line of a peer's output (its figure).
+pub fn last_number(script: &str, stdout: &str) -> anyhow::Result<f64> {
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("");
+    line.trim()
+        .parse::<f64>()
+        .with_context(|| format!("peer {script}: last line `{line}` is not a number"))
+}
+
+/// The RL-Zoo Pendulum-v1 PPO config (n_envs 4 is the run's), with SB3's defaults and
+/// MlpPolicy where RL-Zoo sets none (batch 64, vf_coef 0.5, max_grad_norm 0.5, 64-64 Tanh
+/// nets, orthogonal init), as `ppo` agent JSON: the settings of `sb3_pendulum_speed.py` and
+/// `sb3_pendulum_learn.py`. moc also trains its Q head (`q_coef` 0.5; its own gradient clip,
+/// so the policy and value updates are unchanged).
 pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
     serde_json::json!({
         "type": "ppo",
@@ -26,47 +134,126 @@ pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
         "vf_coef": 0.5,
         "max_grad_norm": 0.5,
         "learning_rate": 1e-3,
+        "net_arch": [64, 64],
+        "activation": "tanh",
+        "ortho_init": true,
+        "log_std_init": 0.0,
+        "normalize_advantage": true,
     })
 }
 
 /// Runs a benchmark.
 pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     match args.which.as_str() {
-        "ppo" => bench_ppo(&args.env, args.steps),
+        "ppo" => bench_ppo(args),
         "moc-overhead" => bench_moc_overhead(&args.env, args.steps),
         other => anyhow::bail!("unknown benchmark `{other}` (available: ppo, moc-overhead)"),
     }
 }
 
-fn bench_ppo(env: &str, steps: u64) -> anyhow::Result<()> {
+/// [`rl_zoo_pendulum_agent`] with `--set KEY=VALUE` applied through the agent's own `set`
+/// (so a bad key is the agent's clear error).
+fn bench_agent(sets: &[String]) -> anyhow::Result<serde_json::Value> {
+    use moc_api::AgentConfig;
+    use moc_api::registry::{PluginKind, typed_config};
+    let mut cfg = typed_config::<dyn AgentConfig>(PluginKind::Agent, &rl_zoo_pendulum_agent())?;
+    for kv in sets {
+        let (k, v) = kv
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("--set {kv}: expected KEY=VALUE"))?;
+        cfg.set(k.strip_prefix("agent.").unwrap_or(k), v)?;
+    }
+    Ok(moc_api::registry::config_json(&*cfg)?)
+}
+
+fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    let (env, steps) = (args.env.as_str(), args.steps);
+    if args.pairs == 0 {
+        anyhow::bail!("--pairs 0: need at least one measurement");
+    }
+    if args.peer && env != "classic/pendulum" {
+        anyhow::bail!(
+            "--peer: no peer for `{env}` (the PPO peer is SB3 on Pendulum-v1: --env classic/pendulum)"
+        );
+    }
     // One thread for every rayon-parallel op of the backend (ignored if a pool exists).
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build_global();
-    let summary = train(
-        &bench_spec(env, rl_zoo_pendulum_agent(), None, steps),
-        None,
-        &mut NoObserver,
-    )?;
-    let ours = summary.env_steps_per_second;
-    println!(
-        "ppo on {env}: {:.0} env-steps/s (rollout + update, one thread, {} env steps in {:.1} s)",
-        ours, summary.env_steps, summary.wall_seconds
+    let agent = bench_agent(&args.set)?;
+    let peers = peers_dir(args.peers.as_deref());
+    let spec = RunSpec {
+        env_threads: args.threads,
+        ..bench_spec(env, agent.clone(), None, steps)
+    };
+    let load_before = load_average();
+    eprintln!(
+        "moc bench ppo: {env}, {steps} env steps, {} pair(s); {}",
+        args.pairs,
+        show_load(load_before)
     );
+    let (mut ours, mut theirs, mut ratios) =
+        (Samples::default(), Samples::default(), Samples::default());
+    for i in 0..args.pairs {
+        let peer = if args.peer {
+            let script = "sb3_pendulum_speed.py";
+            let v = last_number(script, &run_peer(&peers, script, &[steps.to_string()])?)?;
+            theirs.0.push(v);
+            Some(v)
+        } else {
+            None
+        };
+        let summary = train(&spec, None, &mut NoObserver)?;
+        let v = summary.env_steps_per_second;
+        ours.0.push(v);
+        match peer {
+            Some(p) => {
+                ratios.0.push(v / p);
+                eprintln!(
+                    "  pair {}: SB3 {p:.0}, moc {v:.0} env-steps/s, ratio {:.2}",
+                    i + 1,
+                    v / p
+                );
+            }
+            None => eprintln!("  run {}: moc {v:.0} env-steps/s", i + 1),
+        }
+    }
+    let load_after = load_average();
+    let threads = if args.threads == 1 {
+        "one thread".to_string()
+    } else {
+        format!("{} env threads", args.threads)
+    };
     println!(
-        "reference: Stable-Baselines3 2.9 PPO, same settings, one thread: ~{:.0} env-steps/s",
-        SB3_PPO_PENDULUM_STEPS_PER_SECOND
+        "ppo on {env}, {steps} env steps per run, {threads}, min / median / max over {} run(s):",
+        args.pairs
+    );
+    println!("  moc: {} env-steps/s", ours.show(0));
+    if args.peer {
+        println!(
+            "  Stable-Baselines3 (same settings, one thread): {} env-steps/s",
+            theirs.show(0)
+        );
+        println!("  moc / SB3 per pair: {}", ratios.show(2));
+    }
+    println!(
+        "  before: {}; after: {}",
+        show_load(load_before),
+        show_load(load_after)
     );
     println!(
         "{}",
         serde_json::json!({
             "bench": "ppo",
             "env": env,
-            "env_steps": summary.env_steps,
-            "wall_seconds": summary.wall_seconds,
-            "env_steps_per_second": ours,
-            "sb3_env_steps_per_second": SB3_PPO_PENDULUM_STEPS_PER_SECOND,
-            "ratio_vs_sb3": ours / SB3_PPO_PENDULUM_STEPS_PER_SECOND,
+            "env_steps": steps,
+            "env_threads": args.threads,
+            "agent": agent,
+            "moc_env_steps_per_second": ours.json(),
+            "sb3_env_steps_per_second": if args.peer { theirs.json() } else { serde_json::Value::Null },
+            "ratio_vs_sb3": if args.peer { ratios.json() } else { serde_json::Value::Null },
+            "load_before": load_before,
+            "load_after": load_after,
         })
     );
     Ok(())
@@ -135,8 +322,41 @@ fn bench_spec(
         budget: steps,
         seed: 0,
         n_envs: 4,
+        env_threads: 1,
         eval_every: 0,
         eval_episodes: 0,
         checkpoint_every: 0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn min_median_max_of_odd_even_and_no_samples() {
+        assert_eq!(
+            Samples(vec![3.0, 1.0, 2.0]).min_median_max(),
+            (1.0, 2.0, 3.0)
+        );
+        assert_eq!(
+            Samples(vec![4.0, 1.0, 2.0, 10.0]).min_median_max(),
+            (1.0, 3.0, 10.0)
+        );
+        assert!(Samples(vec![]).min_median_max().1.is_nan());
+        assert_eq!(Samples(vec![1.0, 2.5, 4.0]).show(1), "1.0 / 2.5 / 4.0");
+    }
+
+    #[test]
+    fn a_peer_figure_is_the_last_number() {
+        assert_eq!(last_number("p", "warming up\n2691.5\n\n").unwrap(), 2691.5);
+        let e = last_number("p.py", "Traceback ...\nError")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("p.py") && e.contains("Error"), "{e}");
+        let e = run_peer(Path::new("/nonexistent"), "x.py", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--peers") && e.contains("MOC_PEERS"), "{e}");
     }
 }

@@ -131,6 +131,21 @@ pub struct BenchArgs {
     /// Env steps for the training benchmarks.
     #[arg(long, default_value_t = 20_000)]
     pub steps: u64,
+    /// `ppo`: run the peer (SB3) before moc in every pair and print the ratios.
+    #[arg(long)]
+    pub peer: bool,
+    /// `ppo`: measurements (pairs with `--peer`); min / median / max are printed.
+    #[arg(long, default_value_t = 5)]
+    pub pairs: usize,
+    /// `ppo`: threads stepping the env copies of the run.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// `ppo`: directory of the peer scripts (default `$MOC_PEERS`, else `../shared/peers`).
+    #[arg(long)]
+    pub peers: Option<PathBuf>,
+    /// `ppo`: agent settings over the benchmark's, `KEY=VALUE` (e.g. `activation=relu`).
+    #[arg(long = "set")]
+    pub set: Vec<String>,
 }
 
 /// Parses the arguments, runs the command, maps every error to one line and exit code 2.

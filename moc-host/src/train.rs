@@ -54,12 +54,20 @@ pub struct RunSpec {
     pub seed: u64,
     /// Env copies stepped together.
     pub n_envs: usize,
+    /// Threads stepping the env copies (1: the training thread alone). Results are the same
+    /// bits whatever the count.
+    #[serde(default = "one_thread")]
+    pub env_threads: usize,
     /// Evaluation period in env steps (0: only a final evaluation).
     pub eval_every: u64,
     /// Episodes per evaluation (0: no evaluation).
     pub eval_episodes: usize,
     /// Checkpoint period in env steps (0: no boundaries, no checkpoints).
     pub checkpoint_every: u64,
+}
+
+fn one_thread() -> usize {
+    1
 }
 
 /// One evaluation: deterministic actions, `eval_episodes` episodes on the env's default task
@@ -417,6 +425,7 @@ fn train_inner(
     let env_cfg = typed_config::<dyn EnvConfig>(PluginKind::Env, &spec.env)?;
     let agent_cfg = typed_config::<dyn AgentConfig>(PluginKind::Agent, &spec.agent)?;
     let mut envs = VecEnv::new(env_cfg.as_ref(), spec.n_envs)?;
+    envs.set_threads(spec.env_threads)?;
     let env_spec = envs.spec().clone();
     let mut eval_env = env_cfg.build()?;
     let n = spec.n_envs;
@@ -908,7 +917,7 @@ fn set_field(table: &mut serde_json::Value, key: &str, value: &str) -> anyhow::R
 }
 
 /// Builds the [`RunSpec`] of `moc train` from its arguments (defaults: 1 env copy, 20
-/// evaluations of 10 episodes, no checkpoints). `--set` keys: `n_envs`, `eval_every`,
+/// evaluations of 10 episodes, no checkpoints). `--set` keys: `n_envs`, `env_threads`, `eval_every`,
 /// `eval_episodes`, `checkpoint_every` (run), `env.K`, `curriculum.K`, `teacher.K`, and
 /// otherwise the agent's (`agent.` prefix optional, applied through `AgentConfig::set`).
 pub fn spec_from_args(args: &crate::cli::TrainArgs) -> anyhow::Result<RunSpec> {
@@ -929,6 +938,7 @@ pub fn spec_from_args(args: &crate::cli::TrainArgs) -> anyhow::Result<RunSpec> {
         budget: args.steps,
         seed: args.seed,
         n_envs: 1,
+        env_threads: 1,
         eval_every: (args.steps / 20).max(1),
         eval_episodes: 10,
         checkpoint_every: 0,
@@ -944,6 +954,7 @@ pub fn spec_from_args(args: &crate::cli::TrainArgs) -> anyhow::Result<RunSpec> {
         };
         match k {
             "n_envs" => spec.n_envs = parse_u(v)? as usize,
+            "env_threads" => spec.env_threads = parse_u(v)? as usize,
             "eval_every" => spec.eval_every = parse_u(v)?,
             "eval_episodes" => spec.eval_episodes = parse_u(v)? as usize,
             "checkpoint_every" => spec.checkpoint_every = parse_u(v)?,

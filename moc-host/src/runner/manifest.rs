@@ -110,6 +110,9 @@ pub struct Manifest {
     pub budget: u64,
     /// Env copies per run.
     pub n_envs: usize,
+    /// Threads stepping each run's env copies (root key `env_threads`, default 1).
+    #[serde(default = "one_thread", skip_serializing_if = "is_one_thread")]
+    pub env_threads: usize,
     /// Env steps between evaluations.
     pub eval_every: u64,
     /// Episodes per evaluation.
@@ -157,6 +160,10 @@ pub struct RunPlan {
     pub budget: u64,
     /// Env copies.
     pub n_envs: usize,
+    /// Threads stepping the env copies (left out of `sweep.json` when 1, so sweeps written
+    /// before the field existed resume unchanged).
+    #[serde(default = "one_thread", skip_serializing_if = "is_one_thread")]
+    pub env_threads: usize,
     /// Evaluation period.
     pub eval_every: u64,
     /// Episodes per evaluation.
@@ -176,11 +183,20 @@ impl RunPlan {
             budget: self.budget,
             seed: self.seed,
             n_envs: self.n_envs,
+            env_threads: self.env_threads,
             eval_every: self.eval_every,
             eval_episodes: self.eval_episodes,
             checkpoint_every: self.checkpoint_every,
         }
     }
+}
+
+fn one_thread() -> usize {
+    1
+}
+
+fn is_one_thread(n: &usize) -> bool {
+    *n == 1
 }
 
 /// The whole expansion, written to `DIR/sweep.json`.
@@ -381,6 +397,7 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
             "seeds",
             "budget",
             "n_envs",
+            "env_threads",
             "eval",
             "checkpoint_every",
             "plugins",
@@ -437,6 +454,16 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
         Some(v) => ctx.positive("n_envs", v)? as usize,
         None => 1,
     };
+    let env_threads = match root.get("env_threads") {
+        Some(v) => ctx.positive("env_threads", v)? as usize,
+        None => 1,
+    };
+    if env_threads > n_envs {
+        return Err(ctx.err(
+            "env_threads",
+            format!("{env_threads} threads for {n_envs} env copies: expected 1..={n_envs}"),
+        ));
+    }
     let (mut eval_every, mut eval_episodes) = ((budget / 10).max(1), 10usize);
     if let Some(v) = root.get("eval") {
         let t = ctx.table("eval", v)?;
@@ -573,6 +600,7 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
         seeds,
         budget,
         n_envs,
+        env_threads,
         eval_every,
         eval_episodes,
         checkpoint_every,
@@ -990,6 +1018,7 @@ impl Manifest {
                             teacher: teacher.clone(),
                             budget: self.budget,
                             n_envs: self.n_envs,
+                            env_threads: self.env_threads,
                             eval_every: self.eval_every,
                             eval_episodes: self.eval_episodes,
                             checkpoint_every: self.checkpoint_every,
@@ -1016,6 +1045,9 @@ impl Manifest {
         root.insert("seeds".into(), self.seeds.clone().into());
         root.insert("budget".into(), self.budget.into());
         root.insert("n_envs".into(), self.n_envs.into());
+        if self.env_threads != 1 {
+            root.insert("env_threads".into(), self.env_threads.into());
+        }
         root.insert("checkpoint_every".into(), self.checkpoint_every.into());
         if let Some(r) = &self.reference {
             root.insert("reference".into(), r.clone().into());

@@ -2,10 +2,10 @@
 //! Stable-Baselines3's hyper-parameter names and a critic head `Q(s, a, c)` for MOC's outer
 //! objective.
 //!
-//! Everything that is maths lives in the "PPO maths" section below, in one place:
-//! GAE(lambda) with termination vs truncation, advantage normalisation, the clipped surrogate,
-//! the value and Q losses, the Gaussian log-prob and entropy, global gradient-norm clipping and
-//! Adam. Symbols in comments follow the paper / SB3:
+//! Everything that is maths lives in the "PPO maths" section below, in one place: GAE(lambda)
+//! with termination vs truncation, advantage normalisation, the clipped surrogate, the value
+//! and Q losses, the Gaussian log-prob and entropy, the loss's gradient, gradient-norm clipping
+//! and Adam. Symbols in comments follow the paper / SB3:
 //!
 //! ```text
 //! delta_t   = r_t + gamma * V(s_{t+1}) * (1 - done_t) - V(s_t)       (TD error)
@@ -22,12 +22,20 @@
 //! (`Rollout::truncation_values`) and the GAE recursion is cut; at a termination there is no
 //! bootstrap at all.
 //!
-//! Implementation notes (performance): the master copy of the parameters is a set of plain
-//! `Vec<f32>` buffers. Acting (the hot path, once per env step on the batch of copies) is a
-//! hand-written forward pass over those buffers: no burn op, no autodiff graph, buffers reused.
-//! Learning builds autodiff leaves from the buffers once per minibatch, runs forward + backward
-//! with burn, reads the gradients back, clips their global norm and applies Adam in plain Rust.
-//! The optimiser state is therefore ordinary vectors that round-trip exactly through
+//! As SB3 (read side by side with `stable_baselines3/ppo/ppo.py` and `common/policies.py`):
+//! separate policy and value MLPs, a state-independent `log sigma`, orthogonal init (gain
+//! `sqrt 2` hidden, 0.01 policy head, 1 value head, zero biases), advantages normalised per
+//! minibatch with the `n - 1` standard deviation, one Adam (eps 1e-5) and one global
+//! gradient-norm clip over the policy and value parameters. The Q net (not in SB3) has its own
+//! norm clip, so its gradients never shrink the policy's and value's steps: with or without it,
+//! the policy and value updates are SB3's. Defaults that differ from SB3's are the MOC paper's
+//! (see [`PpoConfig`] and docs/benchmarks.md).
+//!
+//! Performance: the parameters are plain `Vec<f32>` buffers. Acting and the minibatch update
+//! (forward, the loss's gradient written out below, backward, Adam) are hand-written over them
+//! ([`super::dense`]): no burn op in the hot path. burn serves the [`Critic`] MOC
+//! differentiates through; a unit test checks that the hand-written gradients equal burn
+//! autodiff's. The optimiser state is ordinary vectors that round-trip exactly through
 //! [`Agent::save`] / [`Agent::load`].
 
 use rand::seq::SliceRandom;
@@ -36,9 +44,12 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
+use super::dense::{self, Mlp, MlpCache};
 use moc_api::agent::{ActOutput, Agent, AgentConfig, AgentInit, Critic, LearnStats, Rollout};
-use moc_api::backend::{self, Device, Tensor};
+use moc_api::backend::{self, Tensor};
 use moc_api::error::{MocError, Result};
+
+pub use super::dense::Activation;
 
 /// `0.5 * ln(2 pi)`.
 const HALF_LN_2PI: f32 = 0.918_938_5;
@@ -47,18 +58,11 @@ const HALF_LN_2PI: f32 = 0.918_938_5;
 // Config
 // ------------------------------------------------------------------------------------------
 
-/// Hidden-layer activation.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Activation {
-    /// `max(0, x)` (the paper's choice; cheap on CPU).
-    #[default]
-    Relu,
-    /// `tanh(x)` (SB3's default; ~30x costlier per element on burn-ndarray).
-    Tanh,
-}
-
-/// PPO hyper-parameters, named as in Stable-Baselines3; defaults are the MOC paper's table.
+/// PPO hyper-parameters, named as in Stable-Baselines3; defaults are the MOC paper's table
+/// where it gives one, SB3's otherwise. Differences from SB3's defaults: `n_steps` 5000
+/// (SB3 2048), `batch_size` 128 (64), `gamma` 0.9995 (0.99), `clip_range` 0.3 (0.2),
+/// `learning_rate` 2.5e-4 (3e-4), `max_grad_norm` 10 (0.5; not from the paper: a large bound
+/// so that the clip rarely acts), `activation` relu (tanh).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PpoConfig {
@@ -80,7 +84,8 @@ pub struct PpoConfig {
     pub vf_coef: f32,
     /// Q-head loss coefficient (the critic MOC's outer objective uses).
     pub q_coef: f32,
-    /// Maximum global gradient norm.
+    /// Maximum gradient norm, over the policy and value parameters together (as SB3) and
+    /// separately over the Q net's.
     pub max_grad_norm: f32,
     /// Adam step size.
     pub learning_rate: f32,
@@ -92,6 +97,10 @@ pub struct PpoConfig {
     pub log_std_init: f32,
     /// Normalise advantages per minibatch (SB3: true).
     pub normalize_advantage: bool,
+    /// Orthogonal init as SB3 (gains `sqrt 2` hidden, 0.01 policy head, 1 value and Q heads,
+    /// zero biases); `false`: PyTorch's default `nn.Linear` init (uniform in `+-1/sqrt(d_in)`)
+    /// with the policy head scaled by 0.01.
+    pub ortho_init: bool,
 }
 
 impl Default for PpoConfig {
@@ -112,13 +121,14 @@ impl Default for PpoConfig {
             activation: Activation::Relu,
             log_std_init: 0.0,
             normalize_advantage: true,
+            ortho_init: true,
         }
     }
 }
 
 const KEYS: &str = "n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, ent_coef, \
                     vf_coef, q_coef, max_grad_norm, learning_rate, net_arch, activation, \
-                    log_std_init, normalize_advantage";
+                    log_std_init, normalize_advantage, ortho_init";
 
 impl PpoConfig {
     fn validate(&self) -> Result<()> {
@@ -168,6 +178,7 @@ impl AgentConfig for PpoConfig {
             "learning_rate" => self.learning_rate = num(key, value)?,
             "log_std_init" => self.log_std_init = num(key, value)?,
             "normalize_advantage" => self.normalize_advantage = num(key, value)?,
+            "ortho_init" => self.ortho_init = num(key, value)?,
             "net_arch" => {
                 self.net_arch = value
                     .trim()
@@ -212,14 +223,15 @@ moc_api::register_plugin!(
 
 pub use moc_api::agent::gae;
 
-/// `A <- (A - mean) / (std + 1e-8)` (population std, as SB3/CleanRL); a no-op for one element.
+/// `A <- (A - mean) / (std + 1e-8)` with the sample standard deviation (`n - 1`, as
+/// `torch.Tensor.std` in SB3); a no-op for fewer than two elements (SB3 skips it too).
 pub fn normalize_advantages(adv: &mut [f32]) {
     if adv.len() < 2 {
         return;
     }
     let n = adv.len() as f64;
     let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / n;
-    let var = adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / n;
+    let var = adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / (n - 1.0);
     let std = var.sqrt();
     for a in adv {
         *a = ((*a as f64 - mean) / (std + 1e-8)) as f32;
@@ -245,7 +257,7 @@ pub fn gaussian_entropy(log_std: &[f32]) -> f32 {
 }
 
 /// Clipped surrogate `L_clip = -mean(min(ratio * A, clip(ratio, 1 - eps, 1 + eps) * A))`,
-/// shape `[1]`.
+/// shape `[1]` (burn; the reference the hand-written gradient is tested against).
 pub fn clipped_surrogate(ratio: Tensor<1>, adv: Tensor<1>, clip_range: f32) -> Tensor<1> {
     let unclipped = ratio.clone() * adv.clone();
     let clipped = ratio.clamp(1.0 - clip_range, 1.0 + clip_range) * adv;
@@ -259,20 +271,193 @@ pub fn log_prob_t(mean: Tensor<2>, log_std: Tensor<2>, action: Tensor<2>) -> Ten
     per_dim.sum_dim(1).squeeze_dim::<1>(1)
 }
 
-/// Scales all gradients so that their global L2 norm is at most `max_norm` (as
-/// `torch.nn.utils.clip_grad_norm_`: `g <- g * max_norm / (norm + 1e-6)` when `norm > max_norm`).
-/// Returns the norm before clipping.
-pub fn clip_grad_norm(grads: &mut [Vec<f32>], max_norm: f32) -> f32 {
-    let norm = grads
+/// One minibatch: rows of `x = [s, c]`, `a`, `log pi_old(a | s, c)`, `A` (normalised) and `R`.
+pub struct Minibatch<'a> {
+    /// Rows `[s_i, c_i]`, `B x (obs_dim + context_dim)`.
+    pub x: &'a [f32],
+    /// Rows `[s_i, c_i, a_i]` (the Q net's input), `B x (obs_dim + context_dim + act_dim)`.
+    pub xa: &'a [f32],
+    /// Actions `a_i`, `B x act_dim`.
+    pub actions: &'a [f32],
+    /// `log pi_old(a_i | s_i, c_i)` at collection time.
+    pub old_log_probs: &'a [f32],
+    /// Advantages `A_i` (already normalised if the config says so).
+    pub advantages: &'a [f32],
+    /// Value targets `R_i`.
+    pub returns: &'a [f32],
+}
+
+/// What [`ppo_loss_and_gradient`] reports: the loss terms and diagnostics.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MinibatchLosses {
+    /// `L_clip`.
+    pub policy_loss: f64,
+    /// `L_vf`.
+    pub value_loss: f64,
+    /// `L_q`.
+    pub q_loss: f64,
+    /// `H[pi]`.
+    pub entropy: f64,
+    /// `L`.
+    pub loss: f64,
+    /// `mean((ratio - 1) - log ratio)` (Schulman's k3 estimator, as SB3 logs it).
+    pub approx_kl: f64,
+    /// Fraction of rows with `|ratio - 1| > eps`.
+    pub clip_fraction: f64,
+}
+
+/// The three nets and their forward caches: `mu = pi(x)`, `v = V(x)`, `q = Q([x, a])`.
+#[derive(Clone, Debug)]
+pub struct Nets {
+    /// Policy mean `mu(s, c)`.
+    pub pi: Mlp,
+    /// Value `V(s, c)`.
+    pub vf: Mlp,
+    /// `Q(s, a, c)`.
+    pub q: Mlp,
+    /// Index of the `log sigma` buffer.
+    pub log_std: usize,
+}
+
+/// Reused buffers of the minibatch update.
+#[derive(Clone, Debug, Default)]
+pub struct Workspace {
+    pi: MlpCache,
+    vf: MlpCache,
+    q: MlpCache,
+    d_mu: Vec<f32>,
+    d_v: Vec<f32>,
+    d_q: Vec<f32>,
+}
+
+/// `L` of one minibatch and its gradient `dL/dtheta` for every parameter buffer, written into
+/// `grads` (same indexing as `params`). The forward pass, then the backward pass by hand:
+///
+/// ```text
+/// z_ij      = (a_ij - mu_ij) / sigma_j
+/// log pi_i  = sum_j -z_ij^2 / 2 - log sigma_j - ln(2 pi) / 2
+/// ratio_i   = exp(log pi_i - log pi_old_i)
+/// dL/dratio_i = -A_i / B, or 0 where the clipped term is the smaller one and flat
+///               (A_i > 0 and ratio_i > 1 + eps, or A_i < 0 and ratio_i < 1 - eps)
+/// dL/dlog pi_i      = dL/dratio_i * ratio_i
+/// dL/dmu_ij         = dL/dlog pi_i * z_ij / sigma_j
+/// dL/dlog sigma_j   = sum_i dL/dlog pi_i * (z_ij^2 - 1) - ent_coef       (dH/dlog sigma_j = 1)
+/// dL/dv_i           = 2 vf_coef (v_i - R_i) / B
+/// dL/dq_i           = 2 q_coef (q_i - R_i) / B
+/// ```
+/// then `dL/dmu`, `dL/dv`, `dL/dq` flow back through each MLP ([`Mlp::backward`]).
+#[allow(clippy::too_many_arguments)]
+pub fn ppo_loss_and_gradient(
+    nets: &Nets,
+    params: &[Vec<f32>],
+    mb: &Minibatch,
+    clip_range: f32,
+    ent_coef: f32,
+    vf_coef: f32,
+    q_coef: f32,
+    ws: &mut Workspace,
+    grads: &mut [Vec<f32>],
+) -> MinibatchLosses {
+    let b = mb.old_log_probs.len();
+    let ad = nets.pi.dims[nets.pi.layers()];
+    let bf = b as f32;
+    nets.pi.forward(params, mb.x, b, &mut ws.pi);
+    nets.vf.forward(params, mb.x, b, &mut ws.vf);
+    let log_std = &params[nets.log_std];
+    let inv_sigma: Vec<f32> = log_std.iter().map(|ls| (-ls).exp()).collect();
+
+    // Policy: L_clip and dL/dmu, dL/dlog sigma.
+    let mu = ws.pi.output();
+    ws.d_mu.clear();
+    ws.d_mu.resize(b * ad, 0.0);
+    let d_log_std = &mut grads[nets.log_std];
+    d_log_std.fill(-ent_coef);
+    let (mut pg_sum, mut kl_sum, mut clipped_rows) = (0.0f64, 0.0f64, 0usize);
+    for i in 0..b {
+        let row = i * ad..(i + 1) * ad;
+        let mut log_pi = 0.0f32;
+        for ((&a, &m), (&ls, &is)) in mb.actions[row.clone()]
+            .iter()
+            .zip(&mu[row.clone()])
+            .zip(log_std.iter().zip(&inv_sigma))
+        {
+            let z = (a - m) * is;
+            log_pi += -0.5 * z * z - ls - HALF_LN_2PI;
+        }
+        let log_ratio = log_pi - mb.old_log_probs[i];
+        let ratio = log_ratio.exp();
+        let adv = mb.advantages[i];
+        let clipped = ratio.clamp(1.0 - clip_range, 1.0 + clip_range);
+        let (unclipped_term, clipped_term) = (ratio * adv, clipped * adv);
+        pg_sum += unclipped_term.min(clipped_term) as f64;
+        kl_sum += ((ratio - 1.0) - log_ratio) as f64;
+        clipped_rows += ((ratio - 1.0).abs() > clip_range) as usize;
+        let flat = clipped_term < unclipped_term && clipped != ratio;
+        let d_ratio = if flat { 0.0 } else { -adv / bf };
+        let d_log_pi = d_ratio * ratio;
+        for j in 0..ad {
+            let z = (mb.actions[i * ad + j] - mu[i * ad + j]) * inv_sigma[j];
+            ws.d_mu[i * ad + j] = d_log_pi * z * inv_sigma[j];
+            d_log_std[j] += d_log_pi * (z * z - 1.0);
+        }
+    }
+    let policy_loss = -pg_sum / b as f64;
+    let entropy = gaussian_entropy(log_std) as f64;
+
+    // Value: L_vf and dL/dv.
+    let (mut vl_sum, v) = (0.0f64, ws.vf.output());
+    ws.d_v.clear();
+    for (&v, &r) in v.iter().zip(mb.returns) {
+        vl_sum += ((v - r) as f64).powi(2);
+        ws.d_v.push(2.0 * vf_coef * (v - r) / bf);
+    }
+    let value_loss = vl_sum / b as f64;
+
+    // Q: L_q and dL/dq (skipped when q_coef is 0: its gradient is then exactly zero).
+    let mut q_loss = 0.0f64;
+    let q_buffers = nets.q.first..nets.q.first + 2 * nets.q.layers();
+    if q_coef != 0.0 {
+        nets.q.forward(params, mb.xa, b, &mut ws.q);
+        ws.d_q.clear();
+        for (&q, &r) in ws.q.output().iter().zip(mb.returns) {
+            q_loss += ((q - r) as f64).powi(2);
+            ws.d_q.push(2.0 * q_coef * (q - r) / bf);
+        }
+        q_loss /= b as f64;
+        nets.q.backward(params, &ws.d_q, &mut ws.q, grads);
+    } else {
+        grads[q_buffers].iter_mut().for_each(|g| g.fill(0.0));
+    }
+
+    nets.pi.backward(params, &ws.d_mu, &mut ws.pi, grads);
+    nets.vf.backward(params, &ws.d_v, &mut ws.vf, grads);
+    let loss = policy_loss - ent_coef as f64 * entropy
+        + vf_coef as f64 * value_loss
+        + q_coef as f64 * q_loss;
+    MinibatchLosses {
+        policy_loss,
+        value_loss,
+        q_loss,
+        entropy,
+        loss,
+        approx_kl: kl_sum / b as f64,
+        clip_fraction: clipped_rows as f64 / b as f64,
+    }
+}
+
+/// Scales the buffers `which` of `grads` so that their joint L2 norm is at most `max_norm`
+/// (as `torch.nn.utils.clip_grad_norm_`: `g <- g * max_norm / (norm + 1e-6)` when
+/// `norm > max_norm`). Returns the norm before clipping.
+pub fn clip_grad_norm(grads: &mut [Vec<f32>], which: &[usize], max_norm: f32) -> f32 {
+    let norm = which
         .iter()
-        .flat_map(|g| g.iter())
-        .map(|&g| (g as f64) * (g as f64))
+        .map(|&i| dense::sum_squares(&grads[i]))
         .sum::<f64>()
         .sqrt() as f32;
     if norm > max_norm {
         let scale = max_norm / (norm + 1e-6);
-        for g in grads.iter_mut().flat_map(|g| g.iter_mut()) {
-            *g *= scale;
+        for &i in which {
+            dense::scale(&mut grads[i], scale);
         }
     }
     norm
@@ -314,25 +499,29 @@ impl Adam {
         self.t += 1;
         let bc1 = 1.0 - self.beta1.powi(self.t as i32);
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
-        let step = lr / bc1;
-        let bc2_sqrt = bc2.sqrt();
         for (((p, g), m), v) in params
             .iter_mut()
             .zip(grads)
             .zip(&mut self.m)
             .zip(&mut self.v)
         {
-            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                *m = self.beta1 * *m + (1.0 - self.beta1) * g;
-                *v = self.beta2 * *v + (1.0 - self.beta2) * g * g;
-                *p -= step * *m / ((*v).sqrt() / bc2_sqrt + self.eps);
-            }
+            dense::adam_update(
+                p,
+                g,
+                m,
+                v,
+                self.beta1,
+                self.beta2,
+                lr / bc1,
+                bc2.sqrt(),
+                self.eps,
+            );
         }
     }
 }
 
 // ------------------------------------------------------------------------------------------
-// Networks: parameter layout, burn forward (learning, critic), hand forward (acting)
+// Networks: parameter layout, init, burn forward (the critic)
 // ------------------------------------------------------------------------------------------
 
 /// Where each net's buffers are in the flat parameter list. Every buffer is a 2-D
@@ -387,30 +576,110 @@ impl Layout {
     fn sizes(&self) -> Vec<usize> {
         self.shapes.iter().map(|[r, c]| r * c).collect()
     }
+
+    /// The hand-written nets over these buffers.
+    fn nets(&self, act: Activation) -> Nets {
+        let mlp = |(start, end): (usize, usize)| Mlp {
+            dims: std::iter::once(self.shapes[start][0])
+                .chain((start..end).step_by(2).map(|i| self.shapes[i][1]))
+                .collect(),
+            first: start,
+            act,
+        };
+        Nets {
+            pi: mlp(self.pi),
+            vf: mlp(self.vf),
+            q: mlp(self.q),
+            log_std: self.log_std,
+        }
+    }
+
+    /// The buffers under the policy-and-value norm clip (SB3's `policy.parameters()`).
+    fn policy_value_buffers(&self) -> Vec<usize> {
+        (self.pi.0..self.pi.1)
+            .chain(self.vf.0..self.vf.1)
+            .chain(std::iter::once(self.log_std))
+            .collect()
+    }
+
+    /// The Q net's buffers (their own norm clip).
+    fn q_buffers(&self) -> Vec<usize> {
+        (self.q.0..self.q.1).collect()
+    }
 }
 
-/// Parameter init from the run's seeded RNG (never burn's global RNG): hidden layers as
-/// PyTorch's default (`moc_api::backend::seeded_linear`, uniform in `+-1/sqrt(d_in)`), the
-/// policy's output layer scaled by 0.01 (SB3's orthogonal gain 0.01: near-zero initial mean),
-/// `log_std = log_std_init`.
-fn init_params(layout: &Layout, log_std_init: f32, rng: &mut ChaCha8Rng) -> Vec<Vec<f32>> {
+/// A `[d_in, d_out]` weight as `torch.nn.init.orthogonal_(weight, gain)` makes it for an
+/// `nn.Linear(d_in, d_out)`: orthonormal columns if `d_in >= d_out`, else orthonormal rows,
+/// times `gain`. (A Gaussian matrix orthonormalised by modified Gram-Schmidt in `f64`: the `Q`
+/// of its QR decomposition with a positive diagonal of `R`, as torch's sign correction.)
+pub fn orthogonal(d_in: usize, d_out: usize, gain: f32, rng: &mut impl Rng) -> Vec<f32> {
+    let (tall, short) = (d_in.max(d_out), d_in.min(d_out));
+    let mut cols: Vec<Vec<f64>> = (0..short)
+        .map(|_| (0..tall).map(|_| rng.sample(StandardNormal)).collect())
+        .collect();
+    for j in 0..short {
+        let (done, rest) = cols.split_at_mut(j);
+        let v = &mut rest[0];
+        for q in done.iter() {
+            let d: f64 = q.iter().zip(v.iter()).map(|(a, b)| a * b).sum();
+            v.iter_mut().zip(q).for_each(|(x, q)| *x -= d * q);
+        }
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        v.iter_mut().for_each(|x| *x /= norm);
+    }
+    let mut w = vec![0.0f32; d_in * d_out];
+    for r in 0..d_in {
+        for c in 0..d_out {
+            // Q is tall x short; W = Q when d_in is the tall side, else W = Q^T.
+            let q = if d_in >= d_out {
+                cols[c][r]
+            } else {
+                cols[r][c]
+            };
+            w[r * d_out + c] = gain * q as f32;
+        }
+    }
+    w
+}
+
+/// Parameter init from the run's seeded RNG (never burn's global RNG). `ortho_init`: SB3's
+/// orthogonal init (gain `sqrt 2` hidden, 0.01 policy head, 1 value and Q heads, zero
+/// biases); otherwise PyTorch's default `nn.Linear` init with the policy head scaled by 0.01
+/// and its bias zeroed. `log_std = log_std_init`.
+fn init_params(
+    layout: &Layout,
+    ortho_init: bool,
+    log_std_init: f32,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Vec<f32>> {
     let dev = backend::inference_device();
     let mut params: Vec<Vec<f32>> = Vec::with_capacity(layout.shapes.len());
-    for (i, shape) in layout.shapes.iter().enumerate() {
+    let is_head = |i: usize| i + 2 == layout.pi.1 || i + 2 == layout.vf.1 || i + 2 == layout.q.1;
+    for (i, &[d_in, d_out]) in layout.shapes.iter().enumerate() {
         if i == layout.log_std {
-            params.push(vec![log_std_init; shape[1]]);
-        } else if i % 2 == 0 {
-            let lin = backend::seeded_linear(rng, shape[0], shape[1], &dev);
+            params.push(vec![log_std_init; d_out]);
+        } else if i % 2 == 1 {
+            continue; // a bias, pushed with its weight
+        } else if ortho_init {
+            let gain = if i + 2 == layout.pi.1 {
+                0.01
+            } else if is_head(i) {
+                1.0
+            } else {
+                std::f32::consts::SQRT_2
+            };
+            params.push(orthogonal(d_in, d_out, gain, rng));
+            params.push(vec![0.0; d_out]);
+        } else {
+            let lin = backend::seeded_linear(rng, d_in, d_out, &dev);
             let mut w = backend::to_vec(lin.weight.val());
-            let b = backend::to_vec(lin.bias.expect("bias").val());
+            let mut b = backend::to_vec(lin.bias.expect("bias").val());
             if i + 2 == layout.pi.1 {
                 w.iter_mut().for_each(|x| *x *= 0.01);
-                params.push(w);
-                params.push(b.iter().map(|_| 0.0).collect());
-            } else {
-                params.push(w);
-                params.push(b);
+                b.fill(0.0);
             }
+            params.push(w);
+            params.push(b);
         }
     }
     params
@@ -449,62 +718,6 @@ fn cat_cols(parts: Vec<Tensor<2>>) -> Tensor<2> {
         parts.into_iter().next().expect("one part")
     } else {
         Tensor::cat(parts, 1)
-    }
-}
-
-/// Hand-written forward of one MLP on plain buffers: `x [batch, d_in]` -> `out [batch, d_out]`.
-/// `tmp` holds the hidden activations between layers (reused across calls).
-#[allow(clippy::too_many_arguments)]
-fn mlp_fwd(
-    params: &[Vec<f32>],
-    shapes: &[[usize; 2]],
-    (start, end): (usize, usize),
-    x: &[f32],
-    batch: usize,
-    act: Activation,
-    tmp: &mut [Vec<f32>; 2],
-    out: &mut Vec<f32>,
-) {
-    let mut i = start;
-    let mut which = 0usize; // tmp index holding the current input (after the first layer)
-    while i < end {
-        let [d_in, d_out] = shapes[i];
-        let (w, b) = (&params[i], &params[i + 1]);
-        let last = i + 2 >= end;
-        let [t0, t1] = tmp;
-        let (input, output): (&[f32], &mut Vec<f32>) = match (i == start, last, which) {
-            (true, true, _) => (x, &mut *out),
-            (true, false, _) => (x, &mut *t0),
-            (false, true, 0) => (&t0[..], &mut *out),
-            (false, true, _) => (&t1[..], &mut *out),
-            (false, false, 0) => (&t0[..], &mut *t1),
-            (false, false, _) => (&t1[..], &mut *t0),
-        };
-        output.clear();
-        output.resize(batch * d_out, 0.0);
-        for r in 0..batch {
-            let xr = &input[r * d_in..(r + 1) * d_in];
-            let yr = &mut output[r * d_out..(r + 1) * d_out];
-            yr.copy_from_slice(b);
-            for (k, &xk) in xr.iter().enumerate() {
-                if xk != 0.0 {
-                    let wk = &w[k * d_out..(k + 1) * d_out];
-                    for (y, &wv) in yr.iter_mut().zip(wk) {
-                        *y += xk * wv;
-                    }
-                }
-            }
-            if !last {
-                match act {
-                    Activation::Relu => yr.iter_mut().for_each(|y| *y = y.max(0.0)),
-                    Activation::Tanh => yr.iter_mut().for_each(|y| *y = y.tanh()),
-                }
-            }
-        }
-        if i != start {
-            which ^= 1;
-        }
-        i += 2;
     }
 }
 
@@ -584,16 +797,18 @@ impl Critic for PpoCritic {
 pub struct PpoAgent {
     config: PpoConfig,
     layout: Layout,
+    nets: Nets,
     params: Vec<Vec<f32>>,
     adam: Adam,
     rng: ChaCha8Rng,
     updates: u64,
     critic: PpoCritic,
-    // Reused buffers of the hot path.
+    // Reused buffers of acting and learning.
     x_buf: Vec<f32>,
-    tmp: [Vec<f32>; 2],
-    mean_buf: Vec<f32>,
-    v_buf: Vec<f32>,
+    act_pi: MlpCache,
+    act_vf: MlpCache,
+    ws: Workspace,
+    grads: Vec<Vec<f32>>,
 }
 
 /// What [`Agent::save`] writes (besides the raw `f32` buffers).
@@ -622,10 +837,12 @@ impl PpoAgent {
             &config.net_arch,
         );
         let mut rng = ChaCha8Rng::seed_from_u64(init.seed);
-        let params = init_params(&layout, config.log_std_init, &mut rng);
+        let params = init_params(&layout, config.ortho_init, config.log_std_init, &mut rng);
         let adam = Adam::new(&layout.sizes());
         let critic = PpoCritic::new(&layout, config.activation, &params);
+        let grads = layout.sizes().iter().map(|&n| vec![0.0; n]).collect();
         Ok(Self {
+            nets: layout.nets(config.activation),
             config,
             layout,
             params,
@@ -634,9 +851,10 @@ impl PpoAgent {
             updates: 0,
             critic,
             x_buf: Vec::new(),
-            tmp: [Vec::new(), Vec::new()],
-            mean_buf: Vec::new(),
-            v_buf: Vec::new(),
+            act_pi: MlpCache::default(),
+            act_vf: MlpCache::default(),
+            ws: Workspace::default(),
+            grads,
         })
     }
 
@@ -659,83 +877,27 @@ impl PpoAgent {
         n
     }
 
-    fn forward_value(&mut self, n: usize) {
-        mlp_fwd(
-            &self.params,
-            &self.layout.shapes,
-            self.layout.vf,
-            &self.x_buf,
-            n,
-            self.config.activation,
-            &mut self.tmp,
-            &mut self.v_buf,
-        );
-    }
-
-    /// One gradient step on a minibatch; returns the named losses (checked finite).
-    #[allow(clippy::too_many_arguments)]
-    fn minibatch_step(
-        &mut self,
-        dev: &Device,
-        x: Vec<f32>,
-        actions: Vec<f32>,
-        old_log_probs: Vec<f32>,
-        mut adv: Vec<f32>,
-        returns: Vec<f32>,
-    ) -> Result<[f64; 8]> {
+    /// One gradient step on a minibatch: `L` and its gradient, the two norm clips, Adam.
+    /// Returns the named losses (checked finite) and the policy-and-value gradient norm.
+    fn minibatch_step(&mut self, mb: &Minibatch) -> Result<(MinibatchLosses, f64)> {
         let cfg = &self.config;
-        let l = &self.layout;
-        let b = old_log_probs.len();
-        if cfg.normalize_advantage {
-            normalize_advantages(&mut adv);
-        }
-        // Trainable leaves built from the master buffers.
-        let p: Vec<Tensor<2>> = self
-            .params
-            .iter()
-            .zip(&l.shapes)
-            .map(|(v, [r, c])| backend::tensor2(v.clone(), *r, *c, dev).require_grad())
-            .collect();
-        let x = backend::tensor2(x, b, l.input_dim(), dev);
-        let a = backend::tensor2(actions, b, l.act_dim, dev);
-        let old_lp = backend::tensor1(old_log_probs, dev);
-        let adv = backend::tensor1(adv, dev);
-        let ret = backend::tensor1(returns, dev);
-
-        // pi(a | s, c): Gaussian with mean mu(s, c) and state-independent log sigma.
-        let mean = mlp_t(&p, l.pi, x.clone(), cfg.activation);
-        let log_std = p[l.log_std].clone();
-        let new_lp = log_prob_t(mean, log_std.clone(), a.clone());
-        let log_ratio = new_lp - old_lp;
-        let ratio = log_ratio.clone().exp();
-        // L_clip
-        let pg_loss = clipped_surrogate(ratio.clone(), adv, cfg.clip_range);
-        // H[pi] = sum_j (log sigma_j + (1 + ln 2 pi) / 2), state-independent.
-        let entropy = (log_std + (0.5 + HALF_LN_2PI)).sum();
-        // L_vf = mean((V(s, c) - R)^2)
-        let v = mlp_t(&p, l.vf, x.clone(), cfg.activation).squeeze_dim::<1>(1);
-        let v_loss = (v - ret.clone()).square().mean();
-        // L_q = mean((Q(s, a, c) - R)^2)
-        let q = mlp_t(&p, l.q, cat_cols(vec![x, a]), cfg.activation).squeeze_dim::<1>(1);
-        let q_loss = (q - ret).square().mean();
-        let loss = pg_loss.clone() - entropy.clone() * cfg.ent_coef
-            + v_loss.clone() * cfg.vf_coef
-            + q_loss.clone() * cfg.q_coef;
-
-        let scalar = |t: &Tensor<1>| backend::to_vec(t.clone())[0] as f64;
-        let (pg, ent, vl, ql, tot) = (
-            scalar(&pg_loss),
-            scalar(&entropy),
-            scalar(&v_loss),
-            scalar(&q_loss),
-            scalar(&loss),
+        let losses = ppo_loss_and_gradient(
+            &self.nets,
+            &self.params,
+            mb,
+            cfg.clip_range,
+            cfg.ent_coef,
+            cfg.vf_coef,
+            cfg.q_coef,
+            &mut self.ws,
+            &mut self.grads,
         );
         for (name, value) in [
-            ("policy_loss", pg),
-            ("entropy", ent),
-            ("value_loss", vl),
-            ("q_loss", ql),
-            ("loss", tot),
+            ("policy_loss", losses.policy_loss),
+            ("entropy", losses.entropy),
+            ("value_loss", losses.value_loss),
+            ("q_loss", losses.q_loss),
+            ("loss", losses.loss),
         ] {
             if !value.is_finite() {
                 return Err(MocError::Numeric(format!(
@@ -744,35 +906,21 @@ impl PpoAgent {
                 )));
             }
         }
-        // Diagnostics: approx KL = mean((ratio - 1) - log ratio), clip fraction.
-        let lr = backend::to_vec(log_ratio.detach());
-        let kl = lr.iter().map(|&x| (x.exp() - 1.0 - x) as f64).sum::<f64>() / b as f64;
-        let clip_frac = lr
-            .iter()
-            .filter(|&&x| (x.exp() - 1.0).abs() > cfg.clip_range)
-            .count() as f64
-            / b as f64;
-        drop(ratio);
-
-        let grads = loss.backward();
-        let mut g: Vec<Vec<f32>> = p
-            .iter()
-            .zip(&self.params)
-            .map(|(t, v)| match t.grad(&grads) {
-                Some(gr) => backend::to_vec(gr),
-                None => vec![0.0; v.len()],
-            })
-            .collect();
-        let norm = clip_grad_norm(&mut g, cfg.max_grad_norm);
-        if !norm.is_finite() {
+        let norm = clip_grad_norm(
+            &mut self.grads,
+            &self.layout.policy_value_buffers(),
+            cfg.max_grad_norm,
+        );
+        let q_norm = clip_grad_norm(&mut self.grads, &self.layout.q_buffers(), cfg.max_grad_norm);
+        if !norm.is_finite() || !q_norm.is_finite() {
             return Err(MocError::Numeric(format!(
-                "ppo: gradient norm is {norm} (update {})",
+                "ppo: gradient norm is {norm} (Q net: {q_norm}) (update {})",
                 self.updates + 1
             )));
         }
-        let lr_ = cfg.learning_rate;
-        self.adam.step(lr_, &mut self.params, &g);
-        Ok([pg, vl, ql, ent, tot, kl, clip_frac, norm as f64])
+        self.adam
+            .step(cfg.learning_rate, &mut self.params, &self.grads);
+        Ok((losses, norm as f64))
     }
 }
 
@@ -780,17 +928,13 @@ impl Agent for PpoAgent {
     fn act(&mut self, obs: &[f32], context: &[f32], deterministic: bool) -> ActOutput {
         let n = self.fill_input(obs, context);
         let ad = self.layout.act_dim;
-        mlp_fwd(
-            &self.params,
-            &self.layout.shapes,
-            self.layout.pi,
-            &self.x_buf,
-            n,
-            self.config.activation,
-            &mut self.tmp,
-            &mut self.mean_buf,
-        );
-        self.forward_value(n);
+        self.nets
+            .pi
+            .forward(&self.params, &self.x_buf, n, &mut self.act_pi);
+        self.nets
+            .vf
+            .forward(&self.params, &self.x_buf, n, &mut self.act_vf);
+        let mean = self.act_pi.output();
         let log_std = &self.params[self.layout.log_std];
         let mut actions = Vec::with_capacity(n * ad);
         let mut log_probs = Vec::with_capacity(n);
@@ -804,7 +948,7 @@ impl Agent for PpoAgent {
                 } else {
                     self.rng.sample(StandardNormal)
                 };
-                actions.push(self.mean_buf[r * ad + j] + log_std[j].exp() * eps);
+                actions.push(mean[r * ad + j] + log_std[j].exp() * eps);
                 lp += -0.5 * eps * eps - log_std[j] - HALF_LN_2PI;
             }
             log_probs.push(lp);
@@ -812,14 +956,16 @@ impl Agent for PpoAgent {
         ActOutput {
             actions,
             log_probs,
-            values: self.v_buf.clone(),
+            values: self.act_vf.output().to_vec(),
         }
     }
 
     fn values(&mut self, obs: &[f32], context: &[f32]) -> Vec<f32> {
         let n = self.fill_input(obs, context);
-        self.forward_value(n);
-        self.v_buf.clone()
+        self.nets
+            .vf
+            .forward(&self.params, &self.x_buf, n, &mut self.act_vf);
+        self.act_vf.output().to_vec()
     }
 
     fn rollout_steps(&self) -> usize {
@@ -839,32 +985,62 @@ impl Agent for PpoAgent {
             )));
         }
         let (adv, returns) = ro.gae(self.config.gamma, self.config.gae_lambda);
-        let dev = backend::device();
-        let input = l.input_dim();
+        let (input, b_max) = (l.input_dim(), self.config.batch_size.min(n));
         let mut idx: Vec<usize> = (0..n).collect();
+        let mut x = Vec::with_capacity(b_max * input);
+        let mut xa = Vec::with_capacity(b_max * (input + ad));
+        let mut a = Vec::with_capacity(b_max * ad);
+        let (mut olp, mut madv, mut mret) = (
+            Vec::with_capacity(b_max),
+            Vec::with_capacity(b_max),
+            Vec::with_capacity(b_max),
+        );
         let mut sums = [0.0f64; 8];
         let mut count = 0usize;
         for _epoch in 0..self.config.n_epochs {
             idx.shuffle(&mut self.rng);
             for mb in idx.chunks(self.config.batch_size) {
-                let b = mb.len();
-                let mut x = Vec::with_capacity(b * input);
-                let mut a = Vec::with_capacity(b * ad);
-                let (mut olp, mut madv, mut mret) = (
-                    Vec::with_capacity(b),
-                    Vec::with_capacity(b),
-                    Vec::with_capacity(b),
-                );
+                for v in [&mut x, &mut xa, &mut a, &mut olp, &mut madv, &mut mret] {
+                    v.clear();
+                }
                 for &i in mb {
-                    x.extend_from_slice(&ro.obs[i * od..(i + 1) * od]);
-                    x.extend_from_slice(&ro.contexts[i * cd..(i + 1) * cd]);
-                    a.extend_from_slice(&ro.actions[i * ad..(i + 1) * ad]);
+                    let (s, c, act) = (
+                        &ro.obs[i * od..(i + 1) * od],
+                        &ro.contexts[i * cd..(i + 1) * cd],
+                        &ro.actions[i * ad..(i + 1) * ad],
+                    );
+                    x.extend_from_slice(s);
+                    x.extend_from_slice(c);
+                    xa.extend_from_slice(s);
+                    xa.extend_from_slice(c);
+                    xa.extend_from_slice(act);
+                    a.extend_from_slice(act);
                     olp.push(ro.log_probs[i]);
                     madv.push(adv[i]);
                     mret.push(returns[i]);
                 }
-                let s = self.minibatch_step(&dev, x, a, olp, madv, mret)?;
-                for (acc, v) in sums.iter_mut().zip(s) {
+                if self.config.normalize_advantage {
+                    normalize_advantages(&mut madv);
+                }
+                let batch = Minibatch {
+                    x: &x,
+                    xa: &xa,
+                    actions: &a,
+                    old_log_probs: &olp,
+                    advantages: &madv,
+                    returns: &mret,
+                };
+                let (s, norm) = self.minibatch_step(&batch)?;
+                for (acc, v) in sums.iter_mut().zip([
+                    s.policy_loss,
+                    s.value_loss,
+                    s.q_loss,
+                    s.entropy,
+                    s.loss,
+                    s.approx_kl,
+                    s.clip_fraction,
+                    norm,
+                ]) {
                     *acc += v;
                 }
                 count += 1;
@@ -1263,11 +1439,16 @@ mod tests {
 
     #[test]
     fn clip_grad_norm_scales_to_max() {
-        let mut g = vec![vec![3.0, 0.0], vec![4.0]];
-        let n = clip_grad_norm(&mut g, 1.0);
+        let mut g = vec![vec![3.0, 0.0], vec![7.0], vec![4.0]];
+        let n = clip_grad_norm(&mut g, &[0, 2], 1.0);
         assert_eq!(n, 5.0);
-        let after: f32 = g.iter().flatten().map(|x| x * x).sum::<f32>().sqrt();
+        let after = (g[0][0] * g[0][0] + g[2][0] * g[2][0]).sqrt();
         assert!((after - 1.0).abs() < 1e-5);
+        assert_eq!(g[1], vec![7.0], "a buffer outside the group is untouched");
+        // Below the bound nothing changes.
+        let mut g = vec![vec![0.3, 0.4]];
+        assert_eq!(clip_grad_norm(&mut g, &[0], 1.0), 0.5);
+        assert_eq!(g, vec![vec![0.3, 0.4]]);
     }
 
     #[test]
@@ -1280,5 +1461,261 @@ mod tests {
         assert_eq!(c.activation, Activation::Tanh);
         let e = c.set("gama", "0.9").unwrap_err().to_string();
         assert!(e.contains("valid:") && e.contains("gamma"), "{e}");
+    }
+
+    #[test]
+    fn advantages_are_normalised_with_the_sample_std() {
+        // mean 2, sample std 1 (population std would be 0.816: -1.22, 0, 1.22)
+        let mut a = vec![1.0, 2.0, 3.0];
+        normalize_advantages(&mut a);
+        for (x, want) in a.iter().zip([-1.0, 0.0, 1.0]) {
+            assert!((x - want).abs() < 1e-6, "{a:?}");
+        }
+        let mut one = vec![5.0];
+        normalize_advantages(&mut one);
+        assert_eq!(one, vec![5.0]);
+    }
+
+    /// `M M^T` (rows x rows) of a row-major `rows x cols` matrix.
+    fn gram_rows(m: &[f32], rows: usize, cols: usize) -> Vec<f64> {
+        let mut g = vec![0.0; rows * rows];
+        for i in 0..rows {
+            for j in 0..rows {
+                g[i * rows + j] = (0..cols)
+                    .map(|k| m[i * cols + k] as f64 * m[j * cols + k] as f64)
+                    .sum();
+            }
+        }
+        g
+    }
+
+    fn assert_scaled_identity(g: &[f64], n: usize, scale: f64, what: &str) {
+        for i in 0..n {
+            for j in 0..n {
+                let want = if i == j { scale } else { 0.0 };
+                assert!(
+                    (g[i * n + j] - want).abs() < 1e-5,
+                    "{what} [{i},{j}] = {}",
+                    g[i * n + j]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn orthogonal_init_has_sb3_gains_and_zero_biases() {
+        let agent = PpoAgent::new(PpoConfig::default(), init(3, 2, 1)).unwrap();
+        let l = &agent.layout;
+        let p = &agent.params;
+        // First layer [4 x 64]: orthonormal rows times sqrt 2 (torch: orthonormal columns of
+        // the [64 x 4] weight).
+        assert_eq!(l.shapes[l.pi.0], [4, 64]);
+        assert_scaled_identity(&gram_rows(&p[l.pi.0], 4, 64), 4, 2.0, "pi W0 W0^T");
+        // Hidden [64 x 64]: orthogonal times sqrt 2.
+        assert_scaled_identity(&gram_rows(&p[l.vf.0 + 2], 64, 64), 64, 2.0, "V W1 W1^T");
+        // Heads [64 x n_out]: orthonormal columns times the head's gain.
+        let col_norm = |w: &[f32], cols: usize, c: usize| {
+            w.iter()
+                .skip(c)
+                .step_by(cols)
+                .map(|x| (*x as f64).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        for c in 0..2 {
+            assert!(
+                (col_norm(&p[l.pi.1 - 2], 2, c) - 0.01).abs() < 1e-6,
+                "policy head"
+            );
+        }
+        assert!(
+            (col_norm(&p[l.vf.1 - 2], 1, 0) - 1.0).abs() < 1e-5,
+            "value head"
+        );
+        assert!((col_norm(&p[l.q.1 - 2], 1, 0) - 1.0).abs() < 1e-5, "Q head");
+        for i in (1..l.log_std).step_by(2) {
+            assert!(p[i].iter().all(|&b| b == 0.0), "bias {i} is not zero");
+        }
+        assert_eq!(p[l.log_std], vec![0.0, 0.0]);
+        // Different seeds, different weights; the same seed, the same weights.
+        let other = PpoAgent::new(
+            PpoConfig::default(),
+            AgentInit {
+                seed: 4,
+                ..init(3, 2, 1)
+            },
+        );
+        assert_ne!(other.unwrap().params[0], p[0]);
+        let same = PpoAgent::new(PpoConfig::default(), init(3, 2, 1)).unwrap();
+        assert_eq!(same.params, *p);
+    }
+
+    /// The loss of [`ppo_loss_and_gradient`] built as a burn graph, and burn autodiff's
+    /// gradient of it for every parameter buffer: the reference the hand-written backward
+    /// pass must equal.
+    #[allow(clippy::too_many_arguments)]
+    fn burn_loss_and_gradient(
+        layout: &Layout,
+        act: Activation,
+        params: &[Vec<f32>],
+        mb: &Minibatch,
+        clip_range: f32,
+        ent_coef: f32,
+        vf_coef: f32,
+        q_coef: f32,
+    ) -> (f64, Vec<Vec<f32>>) {
+        let dev = backend::device();
+        let b = mb.old_log_probs.len();
+        let p: Vec<Tensor<2>> = params
+            .iter()
+            .zip(&layout.shapes)
+            .map(|(v, [r, c])| backend::tensor2(v.clone(), *r, *c, &dev).require_grad())
+            .collect();
+        let x = backend::tensor2(mb.x.to_vec(), b, layout.input_dim(), &dev);
+        let a = backend::tensor2(mb.actions.to_vec(), b, layout.act_dim, &dev);
+        let old_lp = backend::tensor1(mb.old_log_probs.to_vec(), &dev);
+        let adv = backend::tensor1(mb.advantages.to_vec(), &dev);
+        let ret = backend::tensor1(mb.returns.to_vec(), &dev);
+        let mean = mlp_t(&p, layout.pi, x.clone(), act);
+        let log_std = p[layout.log_std].clone();
+        let ratio = (log_prob_t(mean, log_std.clone(), a.clone()) - old_lp).exp();
+        let pg_loss = clipped_surrogate(ratio, adv, clip_range);
+        let entropy = (log_std + (0.5 + HALF_LN_2PI)).sum();
+        let v = mlp_t(&p, layout.vf, x.clone(), act).squeeze_dim::<1>(1);
+        let v_loss = (v - ret.clone()).square().mean();
+        let q = mlp_t(&p, layout.q, cat_cols(vec![x, a]), act).squeeze_dim::<1>(1);
+        let q_loss = (q - ret).square().mean();
+        let loss = pg_loss - entropy * ent_coef + v_loss * vf_coef + q_loss * q_coef;
+        let value = backend::to_vec(loss.clone())[0] as f64;
+        let grads = loss.backward();
+        let g = p
+            .iter()
+            .zip(params)
+            .map(|(t, v)| match t.grad(&grads) {
+                Some(gr) => backend::to_vec(gr),
+                None => vec![0.0; v.len()],
+            })
+            .collect();
+        (value, g)
+    }
+
+    #[test]
+    fn hand_written_gradients_equal_burn_autodiff() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let (od, cd, ad, b) = (4, 2, 3, 10);
+        for (act, hidden) in [
+            (Activation::Tanh, vec![20, 7]),
+            (Activation::Relu, vec![20, 7]),
+            (Activation::Tanh, vec![64, 64]),
+        ] {
+            let layout = Layout::new(od, cd, ad, &hidden);
+            let nets = layout.nets(act);
+            let mut u = |n: usize, s: f32| -> Vec<f32> {
+                (0..n).map(|_| rng.random_range(-s..s)).collect()
+            };
+            let params: Vec<Vec<f32>> = layout
+                .shapes
+                .iter()
+                .map(|[r, c]| u(r * c, 1.0 / (*r as f32).sqrt()))
+                .collect();
+            let x = u(b * (od + cd), 1.0);
+            let actions = u(b * ad, 1.5);
+            let advantages = u(b, 2.0);
+            let returns = u(b, 3.0);
+            // Old log-probs around the current ones, so that ratios fall on both sides of the
+            // clip range.
+            let mut ws = Workspace::default();
+            nets.pi.forward(&params, &x, b, &mut ws.pi);
+            let noise = u(b, 0.3);
+            let old_log_probs: Vec<f32> = (0..b)
+                .map(|i| {
+                    let r = i * ad..(i + 1) * ad;
+                    gaussian_log_prob(
+                        &actions[r.clone()],
+                        &ws.pi.output()[r],
+                        &params[layout.log_std],
+                    ) + noise[i]
+                })
+                .collect();
+            let xa: Vec<f32> = (0..b)
+                .flat_map(|i| {
+                    x[i * (od + cd)..(i + 1) * (od + cd)]
+                        .iter()
+                        .chain(&actions[i * ad..(i + 1) * ad])
+                        .copied()
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+            let mb = Minibatch {
+                x: &x,
+                xa: &xa,
+                actions: &actions,
+                old_log_probs: &old_log_probs,
+                advantages: &advantages,
+                returns: &returns,
+            };
+            let (clip, ent, vf, qc) = (0.2, 0.01, 0.5, 0.7);
+            let mut grads: Vec<Vec<f32>> = params.iter().map(|p| vec![f32::NAN; p.len()]).collect();
+            let losses =
+                ppo_loss_and_gradient(&nets, &params, &mb, clip, ent, vf, qc, &mut ws, &mut grads);
+            assert!(
+                losses.clip_fraction > 0.1 && losses.clip_fraction < 0.9,
+                "both sides of the clip are exercised: {}",
+                losses.clip_fraction
+            );
+            let (loss, reference) =
+                burn_loss_and_gradient(&layout, act, &params, &mb, clip, ent, vf, qc);
+            assert!(
+                (losses.loss - loss).abs() < 1e-5 * (1.0 + loss.abs()),
+                "{losses:?} vs {loss}"
+            );
+            for (i, (g, r)) in grads.iter().zip(&reference).enumerate() {
+                assert!(
+                    r.iter().any(|&v| v != 0.0),
+                    "buffer {i} has a zero reference gradient"
+                );
+                for (e, (g, r)) in g.iter().zip(r).enumerate() {
+                    assert!(
+                        (g - r).abs() <= 1e-5 + 1e-3 * r.abs(),
+                        "{act:?} {hidden:?} buffer {i} {:?} [{e}]: hand {g}, burn {r}",
+                        layout.shapes[i]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn q_net_never_shrinks_the_policy_and_value_steps() {
+        // A huge Q loss (q_coef 1000) with a tight norm bound: under one global clip it would
+        // scale the policy's and value's gradients down; with its own clip they are SB3's.
+        let config = |q_coef| PpoConfig {
+            n_steps: 32,
+            batch_size: 16,
+            n_epochs: 2,
+            max_grad_norm: 0.5,
+            q_coef,
+            ..PpoConfig::default()
+        };
+        let mut small = PpoAgent::new(config(0.0), init(3, 2, 1)).unwrap();
+        let mut huge = PpoAgent::new(config(1000.0), init(3, 2, 1)).unwrap();
+        let ro = fixed_rollout(&mut small, 32);
+        let _ = fixed_rollout(&mut huge, 32); // same RNG draws in both agents
+        small.learn(&ro).unwrap();
+        huge.learn(&ro).unwrap();
+        let pv = small.layout.policy_value_buffers();
+        for &i in &pv {
+            assert_eq!(small.params[i], huge.params[i], "buffer {i} differs");
+        }
+        let q = small.layout.q_buffers();
+        assert!(
+            q.iter().any(|&i| small.params[i] != huge.params[i]),
+            "Q net did not learn"
+        );
+        // q_coef = 0: the Q net does not move at all.
+        let fresh = PpoAgent::new(config(0.0), init(3, 2, 1)).unwrap();
+        for &i in &q {
+            assert_eq!(small.params[i], fresh.params[i]);
+        }
     }
 }
