@@ -232,13 +232,45 @@ fn moc_train_cli_writes_metrics_and_prints_json() {
     assert!(csv.starts_with("env_steps,mean_episode_reward"));
 }
 
-/// RL-Zoo settings on classic/pendulum, 100k steps, 3 seeds (takes minutes: run with
-/// `cargo test --workspace --test ppo -- --ignored`).
 #[test]
-#[ignore]
+fn env_threads_give_the_same_run() {
+    let mut spec = fake_spec(3072, 4);
+    spec.eval_every = 1024;
+    spec.eval_episodes = 3;
+    let one = train(&spec, None, &mut NoObserver).unwrap();
+    for threads in [2, 4] {
+        spec.env_threads = threads;
+        let many = train(&spec, None, &mut NoObserver).unwrap();
+        assert_eq!(one.eval_rows.len(), many.eval_rows.len());
+        for (x, y) in one.eval_rows.iter().zip(&many.eval_rows) {
+            assert!(x.same_outcome(y), "{threads} threads: {x:?} vs {y:?}");
+        }
+        assert_eq!(
+            one.mean_reward_last20.to_bits(),
+            many.mean_reward_last20.to_bits()
+        );
+        let strip = |s: &moc_api::LearnStats| {
+            let mut s = s.clone();
+            s.remove("env_steps_per_second");
+            s
+        };
+        assert_eq!(strip(&one.last_stats), strip(&many.last_stats));
+    }
+    spec.env_threads = 5;
+    let err = train(&spec, None, &mut NoObserver).unwrap_err().to_string();
+    assert!(
+        err.contains("env_threads") && err.contains("1..=4"),
+        "{err}"
+    );
+}
+
+/// Learning parity with SB3 in CI: RL-Zoo's Pendulum-v1 settings (SB3's MlpPolicy: 64-64
+/// tanh, orthogonal init), 100k env steps, seeds 0, 1, 2; each must reach a mean return of the
+/// last 20 training episodes of at least -400 (SB3 on the same settings: -144 / -158 / -218;
+/// a random policy: about -1200). About 10 s of CPU per seed in the dev profile.
+#[test]
 fn ppo_solves_pendulum_with_rl_zoo_settings() {
     moc_host::link_builtin_plugins();
-    let mut ok = 0;
     let mut rewards = vec![];
     for seed in 0..3 {
         let spec = RunSpec {
@@ -260,7 +292,9 @@ fn ppo_solves_pendulum_with_rl_zoo_settings() {
             s.mean_reward_last20, s.env_steps_per_second
         );
         rewards.push(s.mean_reward_last20);
-        ok += (s.mean_reward_last20 >= -400.0) as usize;
     }
-    assert!(ok >= 2, "mean reward last 20 per seed: {rewards:?}");
+    assert!(
+        rewards.iter().all(|&r| r >= -400.0),
+        "mean reward of the last 20 episodes per seed: {rewards:?}"
+    );
 }

@@ -362,3 +362,131 @@ impl VecEnv {
         self.envs[i].as_mut()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashSet;
+    use std::sync::{Arc, Mutex};
+
+    /// A chaotic 1-D map (`x <- 3.9 x (1 - x) + 0.01 a`, wrapped into (0, 1)), which records the
+    /// threads that step it. Copies differ by their reset seed, so a mixed-up copy order or a
+    /// shared state shows in the observations.
+    struct Logistic {
+        spec: EnvSpec,
+        x: f64,
+        t: usize,
+        threads: Arc<Mutex<HashSet<std::thread::ThreadId>>>,
+    }
+
+    impl Logistic {
+        fn boxed(threads: &Arc<Mutex<HashSet<std::thread::ThreadId>>>) -> Box<dyn Environment> {
+            Box::new(Self {
+                spec: EnvSpec {
+                    name: "test/logistic".into(),
+                    observation: BoxSpace::uniform(1, 0.0, 1.0),
+                    action: BoxSpace::uniform(1, -1.0, 1.0),
+                    goal: None,
+                    initial_state: None,
+                    episode_length: 50,
+                    layout: None,
+                },
+                x: 0.5,
+                t: 0,
+                threads: threads.clone(),
+            })
+        }
+    }
+
+    impl Environment for Logistic {
+        fn spec(&self) -> &EnvSpec {
+            &self.spec
+        }
+        fn reset(&mut self, seed: u64, _task: &TaskSpec) -> Result<Vec<f32>> {
+            self.x = 0.1 + 0.8 * (seed % 1000) as f64 / 1000.0;
+            self.t = 0;
+            Ok(vec![self.x as f32])
+        }
+        fn step(&mut self, action: &[f32]) -> Result<Step> {
+            self.spec.check_action(action)?;
+            self.threads
+                .lock()
+                .unwrap()
+                .insert(std::thread::current().id());
+            // Enough work per step that the pool's threads overlap.
+            for _ in 0..2000 {
+                self.x = (3.9 * self.x * (1.0 - self.x) + 0.01 * action[0] as f64).rem_euclid(1.0);
+            }
+            self.t += 1;
+            Ok(Step {
+                obs: vec![self.x as f32],
+                reward: self.x as f32,
+                terminated: false,
+                truncated: self.t >= self.spec.episode_length,
+                info: Info::default(),
+            })
+        }
+        fn sample_task(&self, _rng: &mut dyn RngCore) -> TaskSpec {
+            TaskSpec::default()
+        }
+        fn snapshot(&self) -> StateSnapshot {
+            StateSnapshot::default()
+        }
+    }
+
+    /// Bits of 40 steps of 6 copies on `threads` threads, and the threads that stepped.
+    fn run(threads: usize) -> (Vec<u32>, usize) {
+        let seen = Arc::new(Mutex::new(HashSet::new()));
+        let mut v = VecEnv::from_envs((0..6).map(|_| Logistic::boxed(&seen)).collect()).unwrap();
+        v.set_threads(threads).unwrap();
+        assert_eq!(v.threads(), threads);
+        for i in 0..6 {
+            v.reset(i, 17 * i as u64 + 3, &TaskSpec::default()).unwrap();
+        }
+        let mut bits = vec![];
+        for t in 0..40 {
+            let actions: Vec<f32> = (0..6)
+                .map(|i| ((t * 7 + i) % 5) as f32 / 5.0 - 0.4)
+                .collect();
+            for s in v.step(&actions).unwrap() {
+                bits.push(s.obs[0].to_bits());
+                bits.push(s.reward.to_bits());
+            }
+        }
+        let n = seen.lock().unwrap().len();
+        (bits, n)
+    }
+
+    #[test]
+    fn steps_are_the_same_bits_whatever_the_thread_count() {
+        let (one, used_one) = run(1);
+        assert_eq!(used_one, 1);
+        // Copies really differ (a test that every copy got copy 0's action would pass otherwise).
+        assert_ne!(one[0], one[2]);
+        for threads in [2, 3, 6] {
+            let (bits, used) = run(threads);
+            assert_eq!(bits, one, "{threads} threads");
+            assert!(
+                used > 1,
+                "{threads} threads: only {used} thread stepped the copies"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_thread_counts_and_failing_copies_are_clear_errors() {
+        let seen = Arc::new(Mutex::new(HashSet::new()));
+        let mut v = VecEnv::from_envs((0..2).map(|_| Logistic::boxed(&seen)).collect()).unwrap();
+        for bad in [0, 3] {
+            let e = v.set_threads(bad).unwrap_err().to_string();
+            assert!(e.contains("env_threads") && e.contains("1..=2"), "{e}");
+        }
+        v.set_threads(2).unwrap();
+        v.reset(0, 1, &TaskSpec::default()).unwrap();
+        v.reset(1, 2, &TaskSpec::default()).unwrap();
+        let e = v.step(&[0.0, f32::NAN]).unwrap_err().to_string();
+        assert!(e.contains("env copy 1") && e.contains("NaN"), "{e}");
+        let e = v.step(&[0.0]).unwrap_err().to_string();
+        assert!(e.contains("expected 2 copies"), "{e}");
+    }
+}

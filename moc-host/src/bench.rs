@@ -146,8 +146,11 @@ pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
 pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     match args.which.as_str() {
         "ppo" => bench_ppo(args),
-        "moc-overhead" => bench_moc_overhead(&args.env, args.steps),
-        other => anyhow::bail!("unknown benchmark `{other}` (available: ppo, moc-overhead)"),
+        "ppo-learning" => bench_ppo_learning(args),
+        "moc-overhead" => bench_moc_overhead(&args.env, args.steps.unwrap_or(20_000)),
+        other => anyhow::bail!(
+            "unknown benchmark `{other}` (available: ppo, ppo-learning, moc-overhead)"
+        ),
     }
 }
 
@@ -167,7 +170,7 @@ fn bench_agent(sets: &[String]) -> anyhow::Result<serde_json::Value> {
 }
 
 fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
-    let (env, steps) = (args.env.as_str(), args.steps);
+    let (env, steps) = (args.env.as_str(), args.steps.unwrap_or(20_000));
     if args.pairs == 0 {
         anyhow::bail!("--pairs 0: need at least one measurement");
     }
@@ -252,6 +255,100 @@ fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
             "moc_env_steps_per_second": ours.json(),
             "sb3_env_steps_per_second": if args.peer { theirs.json() } else { serde_json::Value::Null },
             "ratio_vs_sb3": if args.peer { ratios.json() } else { serde_json::Value::Null },
+            "load_before": load_before,
+            "load_after": load_after,
+        })
+    );
+    Ok(())
+}
+
+/// `moc bench ppo-learning [--peer] [--seeds N] [--steps S]`: learning on Pendulum-v1 with
+/// the settings of `moc bench ppo`: the mean return of the last 20 training episodes after
+/// `S` env steps (default 100k), seeds `0..N`; with `--peer`, SB3 on the same settings and
+/// seeds (`sb3_pendulum_learn.py S SEED`, run before moc for each seed) and Welch's test.
+fn bench_ppo_learning(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    use crate::report::stats::{mean, std, welch};
+    if args.seeds < 2 {
+        anyhow::bail!(
+            "--seeds {}: Welch's test needs at least 2 seeds",
+            args.seeds
+        );
+    }
+    if args.env != "classic/pendulum" {
+        anyhow::bail!("ppo-learning: the peer is SB3 on Pendulum-v1 (--env classic/pendulum)");
+    }
+    let steps = args.steps.unwrap_or(100_000);
+    let agent = bench_agent(&args.set)?;
+    let peers = peers_dir(args.peers.as_deref());
+    let load_before = load_average();
+    eprintln!(
+        "moc bench ppo-learning: {steps} env steps, seeds 0..{}; {}",
+        args.seeds,
+        show_load(load_before)
+    );
+    let (mut ours, mut theirs) = (vec![], vec![]);
+    for seed in 0..args.seeds as u64 {
+        let peer = if args.peer {
+            let script = "sb3_pendulum_learn.py";
+            let v = last_number(
+                script,
+                &run_peer(&peers, script, &[steps.to_string(), seed.to_string()])?,
+            )?;
+            theirs.push(v);
+            format!("SB3 {v:.1}, ")
+        } else {
+            String::new()
+        };
+        let spec = RunSpec {
+            seed,
+            env_threads: args.threads,
+            ..bench_spec(&args.env, agent.clone(), None, steps)
+        };
+        let s = train(&spec, None, &mut NoObserver)?;
+        ours.push(s.mean_reward_last20);
+        eprintln!("  seed {seed}: {peer}moc {:.1}", s.mean_reward_last20);
+    }
+    let show = |v: &[f64]| {
+        let list: Vec<String> = v.iter().map(|x| format!("{x:.0}")).collect();
+        format!(
+            "mean {:.1} (std {:.1}): {}",
+            mean(v),
+            std(v),
+            list.join(" / ")
+        )
+    };
+    println!(
+        "ppo-learning on {}: mean return of the last 20 training episodes at {steps} env steps, seeds 0..{}",
+        args.env, args.seeds
+    );
+    println!("  moc: {}", show(&ours));
+    let test = if args.peer {
+        println!("  Stable-Baselines3: {}", show(&theirs));
+        let w = welch(&ours, &theirs).expect("two or more seeds a side");
+        println!(
+            "  Welch's t-test, moc - SB3: difference {:.1}, t = {:.2}, df = {:.1}, p = {:.3}",
+            w.difference, w.t, w.df, w.p
+        );
+        serde_json::json!({ "difference": w.difference, "t": w.t, "df": w.df, "p": w.p })
+    } else {
+        serde_json::Value::Null
+    };
+    let load_after = load_average();
+    println!(
+        "  before: {}; after: {}",
+        show_load(load_before),
+        show_load(load_after)
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "ppo-learning",
+            "env": args.env,
+            "env_steps": steps,
+            "agent": agent,
+            "moc_mean_reward_last20": ours,
+            "sb3_mean_reward_last20": if args.peer { serde_json::json!(theirs) } else { serde_json::Value::Null },
+            "welch": test,
             "load_before": load_before,
             "load_after": load_after,
         })

@@ -123,14 +123,14 @@ pub struct ReportArgs {
 /// `moc bench ...`.
 #[derive(Args, Debug, Clone)]
 pub struct BenchArgs {
-    /// Which benchmark: `ppo`, `moc-overhead`, `alp-gmm`.
+    /// Which benchmark: `ppo`, `ppo-learning`, `moc-overhead`.
     pub which: String,
     /// Env for the training benchmarks.
     #[arg(long, default_value = "classic/pendulum")]
     pub env: String,
-    /// Env steps for the training benchmarks.
-    #[arg(long, default_value_t = 20_000)]
-    pub steps: u64,
+    /// Env steps for the training benchmarks (default 20,000; `ppo-learning`: 100,000).
+    #[arg(long)]
+    pub steps: Option<u64>,
     /// `ppo`: run the peer (SB3) before moc in every pair and print the ratios.
     #[arg(long)]
     pub peer: bool,
@@ -143,9 +143,13 @@ pub struct BenchArgs {
     /// `ppo`: directory of the peer scripts (default `$MOC_PEERS`, else `../shared/peers`).
     #[arg(long)]
     pub peers: Option<PathBuf>,
-    /// `ppo`: agent settings over the benchmark's, `KEY=VALUE` (e.g. `activation=relu`).
+    /// `ppo`, `ppo-learning`: agent settings over the benchmark's, `KEY=VALUE` (e.g.
+    /// `activation=relu`).
     #[arg(long = "set")]
     pub set: Vec<String>,
+    /// `ppo-learning`: seeds `0..N` (a side).
+    #[arg(long, default_value_t = 10)]
+    pub seeds: usize,
 }
 
 /// Parses the arguments, runs the command, maps every error to one line and exit code 2.
