@@ -147,9 +147,10 @@ pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     match args.which.as_str() {
         "ppo" => bench_ppo(args),
         "ppo-learning" => bench_ppo_learning(args),
+        "sweep" => bench_sweep(args),
         "moc-overhead" => bench_moc_overhead(&args.env, args.steps.unwrap_or(20_000)),
         other => anyhow::bail!(
-            "unknown benchmark `{other}` (available: ppo, ppo-learning, moc-overhead)"
+            "unknown benchmark `{other}` (available: ppo, ppo-learning, sweep, moc-overhead)"
         ),
     }
 }
@@ -169,6 +170,16 @@ fn bench_agent(sets: &[String]) -> anyhow::Result<serde_json::Value> {
     Ok(moc_api::registry::config_json(&*cfg)?)
 }
 
+/// What each pair of `moc bench ppo` compares moc with.
+enum Baseline {
+    /// Nothing: repeated moc runs.
+    None,
+    /// SB3 (`--peer`).
+    Sb3,
+    /// moc with its env copies on one thread (`--threads T > 1` without `--peer`).
+    OneThread,
+}
+
 fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     let (env, steps) = (args.env.as_str(), args.steps.unwrap_or(20_000));
     if args.pairs == 0 {
@@ -179,15 +190,26 @@ fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
             "--peer: no peer for `{env}` (the PPO peer is SB3 on Pendulum-v1: --env classic/pendulum)"
         );
     }
-    // One thread for every rayon-parallel op of the backend (ignored if a pool exists).
+    let baseline = if args.peer {
+        Baseline::Sb3
+    } else if args.threads > 1 {
+        Baseline::OneThread
+    } else {
+        Baseline::None
+    };
+    // One thread for every rayon-parallel op of the backend (ignored if a pool exists); the
+    // env threads are the VecEnv's own pool.
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build_global();
     let agent = bench_agent(&args.set)?;
     let peers = peers_dir(args.peers.as_deref());
-    let spec = RunSpec {
-        env_threads: args.threads,
+    let spec = |threads: usize| RunSpec {
+        env_threads: threads,
         ..bench_spec(env, agent.clone(), None, steps)
+    };
+    let moc_run = |threads: usize| -> anyhow::Result<f64> {
+        Ok(train(&spec(threads), None, &mut NoObserver)?.env_steps_per_second)
     };
     let load_before = load_average();
     eprintln!(
@@ -195,27 +217,36 @@ fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
         args.pairs,
         show_load(load_before)
     );
-    let (mut ours, mut theirs, mut ratios) =
+    let (mut ours, mut base, mut ratios) =
         (Samples::default(), Samples::default(), Samples::default());
+    let base_name = match baseline {
+        Baseline::None => "",
+        Baseline::Sb3 => "SB3",
+        Baseline::OneThread => "moc 1 thread",
+    };
     for i in 0..args.pairs {
-        let peer = if args.peer {
-            let script = "sb3_pendulum_speed.py";
-            let v = last_number(script, &run_peer(&peers, script, &[steps.to_string()])?)?;
-            theirs.0.push(v);
-            Some(v)
-        } else {
-            None
+        // The baseline first, then moc, back to back.
+        let b = match baseline {
+            Baseline::None => None,
+            Baseline::Sb3 => {
+                let script = "sb3_pendulum_speed.py";
+                Some(last_number(
+                    script,
+                    &run_peer(&peers, script, &[steps.to_string()])?,
+                )?)
+            }
+            Baseline::OneThread => Some(moc_run(1)?),
         };
-        let summary = train(&spec, None, &mut NoObserver)?;
-        let v = summary.env_steps_per_second;
+        let v = moc_run(args.threads)?;
         ours.0.push(v);
-        match peer {
-            Some(p) => {
-                ratios.0.push(v / p);
+        match b {
+            Some(b) => {
+                base.0.push(b);
+                ratios.0.push(v / b);
                 eprintln!(
-                    "  pair {}: SB3 {p:.0}, moc {v:.0} env-steps/s, ratio {:.2}",
+                    "  pair {}: {base_name} {b:.0}, moc {v:.0} env-steps/s, ratio {:.2}",
                     i + 1,
-                    v / p
+                    v / b
                 );
             }
             None => eprintln!("  run {}: moc {v:.0} env-steps/s", i + 1),
@@ -225,25 +256,40 @@ fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     let threads = if args.threads == 1 {
         "one thread".to_string()
     } else {
-        format!("{} env threads", args.threads)
+        format!("env copies on {} threads", args.threads)
     };
     println!(
-        "ppo on {env}, {steps} env steps per run, {threads}, min / median / max over {} run(s):",
+        "ppo on {env}, {steps} env steps per run, min / median / max over {} run(s):",
         args.pairs
     );
-    println!("  moc: {} env-steps/s", ours.show(0));
-    if args.peer {
-        println!(
-            "  Stable-Baselines3 (same settings, one thread): {} env-steps/s",
-            theirs.show(0)
-        );
-        println!("  moc / SB3 per pair: {}", ratios.show(2));
+    println!("  moc ({threads}): {} env-steps/s", ours.show(0));
+    match baseline {
+        Baseline::None => {}
+        Baseline::Sb3 => {
+            println!(
+                "  Stable-Baselines3 (same settings, one thread): {} env-steps/s",
+                base.show(0)
+            );
+            println!("  moc / SB3 per pair: {}", ratios.show(2));
+        }
+        Baseline::OneThread => {
+            println!("  moc (one thread): {} env-steps/s", base.show(0));
+            println!(
+                "  {} threads / 1 thread per pair: {}",
+                args.threads,
+                ratios.show(2)
+            );
+        }
     }
     println!(
         "  before: {}; after: {}",
         show_load(load_before),
         show_load(load_after)
     );
+    let opt = |s: &Samples| match baseline {
+        Baseline::None => serde_json::Value::Null,
+        _ => s.json(),
+    };
     println!(
         "{}",
         serde_json::json!({
@@ -251,10 +297,11 @@ fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
             "env": env,
             "env_steps": steps,
             "env_threads": args.threads,
+            "baseline": base_name,
             "agent": agent,
             "moc_env_steps_per_second": ours.json(),
-            "sb3_env_steps_per_second": if args.peer { theirs.json() } else { serde_json::Value::Null },
-            "ratio_vs_sb3": if args.peer { ratios.json() } else { serde_json::Value::Null },
+            "baseline_env_steps_per_second": opt(&base),
+            "ratio": opt(&ratios),
             "load_before": load_before,
             "load_after": load_after,
         })
@@ -349,6 +396,106 @@ fn bench_ppo_learning(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
             "moc_mean_reward_last20": ours,
             "sb3_mean_reward_last20": if args.peer { serde_json::json!(theirs) } else { serde_json::Value::Null },
             "welch": test,
+            "load_before": load_before,
+            "load_after": load_after,
+        })
+    );
+    Ok(())
+}
+
+/// `moc bench sweep [--env E] [--steps N] [--jobs J] [--pairs K]`: a sweep's throughput with
+/// `J` parallel runs over one run at a time. The sweep is `2 J` seeds of PPO (the settings of
+/// `moc bench ppo`) on `E` for `N` env steps each, one final evaluation episode; each pair runs
+/// it with `--jobs 1`, then `--jobs J`, into fresh temporary directories, and the ratio is
+/// the wall-time ratio (same work).
+fn bench_sweep(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    if args.jobs < 2 || args.pairs == 0 {
+        anyhow::bail!("sweep: needs --jobs 2 or more and --pairs 1 or more");
+    }
+    let steps = args.steps.unwrap_or(20_000);
+    let seeds = 2 * args.jobs;
+    let manifest = serde_json::json!({
+        "name": "bench-sweep",
+        "seeds": seeds,
+        "budget": steps,
+        "n_envs": 4,
+        "eval": { "every": steps, "episodes": 1 },
+        "tasks": [args.env],
+        "agent": bench_agent(&args.set)?,
+        "methods": [{ "name": "ppo" }],
+    });
+    let text = toml::to_string(&manifest).context("sweep manifest as TOML")?;
+    let prepared = crate::runner::prepare("<moc bench sweep>", &text, Path::new("."))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let scratch = std::env::temp_dir().join(format!("moc-bench-sweep-{}", std::process::id()));
+    let run = |jobs: usize, i: usize| -> anyhow::Result<f64> {
+        let out = scratch.join(format!("jobs{jobs}-{i}"));
+        let started = std::time::Instant::now();
+        let summary = crate::runner::run_sweep(&prepared, &out, jobs, None)?;
+        let wall = started.elapsed().as_secs_f64();
+        if !summary.failed.is_empty() || summary.done != seeds {
+            anyhow::bail!("sweep bench: runs failed: {:?}", summary.failed);
+        }
+        std::fs::remove_dir_all(&out).with_context(|| format!("{}", out.display()))?;
+        Ok((seeds as u64 * steps) as f64 / wall)
+    };
+    let load_before = load_average();
+    eprintln!(
+        "moc bench sweep: {seeds} runs of PPO on {}, {steps} env steps each; {}",
+        args.env,
+        show_load(load_before)
+    );
+    let (mut one, mut many, mut ratios) =
+        (Samples::default(), Samples::default(), Samples::default());
+    let result = (|| -> anyhow::Result<()> {
+        for i in 0..args.pairs {
+            let a = run(1, i)?;
+            let b = run(args.jobs, i)?;
+            eprintln!(
+                "  pair {}: --jobs 1 {a:.0}, --jobs {} {b:.0} env-steps/s, ratio {:.2}",
+                i + 1,
+                args.jobs,
+                b / a
+            );
+            one.0.push(a);
+            many.0.push(b);
+            ratios.0.push(b / a);
+        }
+        Ok(())
+    })();
+    let _ = std::fs::remove_dir_all(&scratch);
+    result?;
+    let load_after = load_average();
+    println!(
+        "sweep of {seeds} PPO runs on {}, {steps} env steps each, min / median / max over {} pair(s):",
+        args.env, args.pairs
+    );
+    println!(
+        "  --jobs 1: {} env-steps/s (all runs together)",
+        one.show(0)
+    );
+    println!("  --jobs {}: {} env-steps/s", args.jobs, many.show(0));
+    println!(
+        "  --jobs {} / --jobs 1 per pair: {}",
+        args.jobs,
+        ratios.show(2)
+    );
+    println!(
+        "  before: {}; after: {}",
+        show_load(load_before),
+        show_load(load_after)
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "sweep",
+            "env": args.env,
+            "env_steps_per_run": steps,
+            "runs": seeds,
+            "jobs": args.jobs,
+            "jobs1_env_steps_per_second": one.json(),
+            "jobs_env_steps_per_second": many.json(),
+            "ratio": ratios.json(),
             "load_before": load_before,
             "load_after": load_after,
         })

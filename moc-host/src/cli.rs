@@ -123,7 +123,7 @@ pub struct ReportArgs {
 /// `moc bench ...`.
 #[derive(Args, Debug, Clone)]
 pub struct BenchArgs {
-    /// Which benchmark: `ppo`, `ppo-learning`, `moc-overhead`.
+    /// Which benchmark: `ppo`, `ppo-learning`, `sweep`, `moc-overhead`.
     pub which: String,
     /// Env for the training benchmarks.
     #[arg(long, default_value = "classic/pendulum")]
@@ -150,6 +150,9 @@ pub struct BenchArgs {
     /// `ppo-learning`: seeds `0..N` (a side).
     #[arg(long, default_value_t = 10)]
     pub seeds: usize,
+    /// `sweep`: parallel runs compared with one at a time.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
 }
 
 /// Parses the arguments, runs the command, maps every error to one line and exit code 2.

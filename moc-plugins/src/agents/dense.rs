@@ -572,9 +572,10 @@ multiversion! {
 }
 
 multiversion! {
-    /// One Adam step on one buffer (PyTorch's formulation):
-    /// `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
-    /// `p <- p - (lr / bc1) m / (sqrt(v) / sqrt(bc2) + eps)`, `bc_i = 1 - b_i^t`.
+    /// One Adam step on one buffer (PyTorch's formulation, with the bias corrections folded
+    /// into two scalars): `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
+    /// `p <- p - step m / (sqrt(v) inv_bc2_sqrt + eps)` with `step = lr / (1 - b1^t)` and
+    /// `inv_bc2_sqrt = 1 / sqrt(1 - b2^t)`.
     pub fn adam_update / adam_update_with(
         p: &mut [f32],
         g: &[f32],
@@ -583,14 +584,14 @@ multiversion! {
         beta1: f32,
         beta2: f32,
         step: f32,
-        bc2_sqrt: f32,
+        inv_bc2_sqrt: f32,
         eps: f32,
     ) {
         assert!(p.len() == g.len() && p.len() == m.len() && p.len() == v.len(), "adam: lengths");
         for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
             *m = beta1 * *m + (1.0 - beta1) * g;
             *v = beta2 * *v + (1.0 - beta2) * g * g;
-            *p -= step * *m / ((*v).sqrt() / bc2_sqrt + eps);
+            *p -= step * *m / ((*v).sqrt() * inv_bc2_sqrt + eps);
         }
     }
 }

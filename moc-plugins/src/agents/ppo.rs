@@ -513,7 +513,7 @@ impl Adam {
                 self.beta1,
                 self.beta2,
                 lr / bc1,
-                bc2.sqrt(),
+                1.0 / bc2.sqrt(),
                 self.eps,
             );
         }
@@ -1461,6 +1461,36 @@ mod tests {
         assert_eq!(c.activation, Activation::Tanh);
         let e = c.set("gama", "0.9").unwrap_err().to_string();
         assert!(e.contains("valid:") && e.contains("gamma"), "{e}");
+    }
+
+    #[test]
+    fn adam_matches_pytorch_formulas() {
+        // Two steps on two parameters, against torch.optim.Adam's update written in f64:
+        // m_t = b1 m + (1 - b1) g, v_t = b2 v + (1 - b2) g^2,
+        // p -= lr / (1 - b1^t) * m_t / (sqrt(v_t) / sqrt(1 - b2^t) + eps).
+        let mut adam = Adam::new(&[2]);
+        let mut p = vec![vec![1.0f32, -2.0]];
+        let grads = [[0.5f32, -3.0], [-0.25, 1.0]];
+        let (mut m, mut v, mut want) = ([0.0f64; 2], [0.0f64; 2], [1.0f64, -2.0]);
+        for (t, g) in grads.iter().enumerate() {
+            adam.step(0.1, &mut p, &[g.to_vec()]);
+            let t = t as i32 + 1;
+            for i in 0..2 {
+                let g = g[i] as f64;
+                m[i] = 0.9 * m[i] + 0.1 * g;
+                v[i] = 0.999 * v[i] + 0.001 * g * g;
+                let denom = v[i].sqrt() / (1.0 - 0.999f64.powi(t)).sqrt() + 1e-5;
+                want[i] -= 0.1 / (1.0 - 0.9f64.powi(t)) * m[i] / denom;
+            }
+            for i in 0..2 {
+                assert!(
+                    (p[0][i] as f64 - want[i]).abs() < 1e-6,
+                    "step {t}: {:?} vs {want:?}",
+                    p[0]
+                );
+            }
+        }
+        assert_eq!(adam.t, 2);
     }
 
     #[test]
