@@ -431,7 +431,12 @@ fn bench_sweep(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
     let run = |jobs: usize, i: usize| -> anyhow::Result<f64> {
         let out = scratch.join(format!("jobs{jobs}-{i}"));
         let started = std::time::Instant::now();
-        let summary = crate::runner::run_sweep(&prepared, &out, jobs, None)?;
+        let opts = crate::runner::RunOptions {
+            jobs,
+            shard: None,
+            resume: false,
+        };
+        let summary = crate::runner::run_sweep(&prepared, &out, &opts)?;
         let wall = started.elapsed().as_secs_f64();
         if !summary.failed.is_empty() || summary.done != seeds {
             anyhow::bail!("sweep bench: runs failed: {:?}", summary.failed);
@@ -570,6 +575,7 @@ fn bench_spec(
         eval_every: 0,
         eval_episodes: 0,
         checkpoint_every: 0,
+        run_id: String::new(),
     }
 }
 

@@ -1,4 +1,5 @@
-//! The `moc` command line: a thin layer over the host's library functions.
+//! The `moc` command line: a thin layer over the host's library functions, which take their
+//! own types (this module converts the arguments; nothing else imports it).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,6 +39,54 @@ pub enum Command {
     Report(ReportArgs),
     /// Benchmarks printed as ratios against a reference measured in the same run.
     Bench(BenchArgs),
+    /// Run a manifest on Slurm: one array task per shard, then the report (`moc slurm status
+    /// DIR`: where it stands).
+    Slurm(SlurmArgs),
+}
+
+/// `moc slurm ...`.
+#[derive(Args, Debug, Clone)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct SlurmArgs {
+    /// `status DIR`.
+    #[command(subcommand)]
+    pub command: Option<SlurmCommand>,
+    /// Manifest file (TOML), validated like `moc run` before anything is submitted.
+    #[arg(required = true)]
+    pub manifest: Option<PathBuf>,
+    /// Output directory, on a filesystem every node sees.
+    #[arg(long, required = true)]
+    pub out: Option<PathBuf>,
+    /// Number of shards, one array task each (default: one per run).
+    #[arg(long)]
+    pub shards: Option<usize>,
+    /// Slurm partition (over the manifest's `[slurm] partition`).
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Time limit per array task, e.g. `2:00:00` or `1-12:00:00`.
+    #[arg(long)]
+    pub time: Option<String>,
+    /// CPUs per array task, also its number of parallel runs.
+    #[arg(long)]
+    pub cpus_per_task: Option<usize>,
+    /// Submit again the shards of DIR that have unfinished runs (they continue from their
+    /// checkpoints).
+    #[arg(long)]
+    pub resume: bool,
+    /// Print the two scripts; write and submit nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+/// `moc slurm status`.
+#[derive(Subcommand, Debug, Clone)]
+pub enum SlurmCommand {
+    /// Done / running / waiting / failed / interrupted runs of DIR, from its run directories
+    /// and `squeue`.
+    Status {
+        /// Output directory of a `moc slurm` submission.
+        dir: PathBuf,
+    },
 }
 
 /// `moc env ...`.
@@ -58,6 +107,36 @@ pub enum EnvCommand {
         /// Seed of the actions and resets.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+    },
+    /// Step one copy with seeded random actions and print every reset and step as a JSON line
+    /// (vectors as the hex of their f32 bytes), optionally with a teacher setting the tasks.
+    Trace {
+        /// Registered env name.
+        name: String,
+        /// Env config fields as a JSON object, e.g. `{"episode_length": 20}`.
+        #[arg(long, default_value = "{}")]
+        config: String,
+        /// Number of env steps.
+        #[arg(long, default_value_t = 100)]
+        steps: u64,
+        /// Seed of the first reset (later resets and the actions derive from it).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// A teacher config with `type` as JSON, e.g. `{"type": "alp-gmm", "fit_rate": 20}`.
+        #[arg(long)]
+        teacher: Option<String>,
+        /// The teacher's seed.
+        #[arg(long, default_value_t = 0)]
+        teacher_seed: u64,
+    },
+    /// Drive a TriFinger env with JSON commands on stdin (reset, step, targets, teleport);
+    /// one JSON answer per line on stdout. For the CausalWorld peer test in benches/peers.
+    Drive {
+        /// TriFinger env name, e.g. `trifinger/pushing`.
+        name: String,
+        /// Env config fields as a JSON object, e.g. `{"skip_frame": 3}`.
+        #[arg(long, default_value = "{}")]
+        config: String,
     },
 }
 
@@ -105,9 +184,14 @@ pub struct RunArgs {
     /// Run only shard i of n (`i/n`, 0-based).
     #[arg(long)]
     pub shard: Option<String>,
-    /// Continue unfinished runs from their checkpoints and skip finished ones.
+    /// Continue this shard's runs that already have a directory in the output: finished ones
+    /// are skipped, unfinished and failed ones continue from their last checkpoint. Without it,
+    /// such a directory is an error.
     #[arg(long)]
     pub resume: bool,
+    /// Do not write the report (a Slurm array task: `moc slurm` reports once after the array).
+    #[arg(long)]
+    pub no_report: bool,
 }
 
 /// `moc report ...`.
@@ -155,12 +239,31 @@ pub struct BenchArgs {
     pub jobs: usize,
 }
 
+/// Exit status when some runs of a sweep failed (the report lists them); invalid input and I/O
+/// failures exit with 2.
+pub const EXIT_RUNS_FAILED: u8 = 1;
+
 /// Parses the arguments, runs the command, maps every error to one line and exit code 2.
 pub fn main() -> ExitCode {
+    main_with(&[])
+}
+
+/// [`main`] of a user's own binary: every `moc` command, with the built-in plugins and the
+/// user's. Each `link` function (e.g. `my_plugins::link`) is called first, which names its
+/// crate in the binary so the linker keeps the crate's registrations:
+/// `fn main() -> ExitCode { moc_host::cli::main_with(&[my_plugins::link]) }`.
+/// The registrations are checked ([`moc_api::registry::verify`]) before the command runs.
+pub fn main_with(links: &[fn()]) -> ExitCode {
     crate::link_builtin_plugins();
+    for link in links {
+        link();
+    }
     let cli = Cli::parse();
-    match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+    let result = moc_api::registry::verify()
+        .map_err(anyhow::Error::new)
+        .and_then(|()| run(cli));
+    match result {
+        Ok(code) => code,
         Err(e) => {
             eprintln!("moc: error: {}", one_line(&e));
             ExitCode::from(2)
@@ -180,26 +283,180 @@ fn one_line(e: &anyhow::Error) -> String {
     s.replace('\n', " ")
 }
 
-/// Runs a parsed command line.
-pub fn run(cli: Cli) -> anyhow::Result<()> {
+/// Runs a parsed command line; the exit code of a command that went through (`moc run`:
+/// [`EXIT_RUNS_FAILED`] when a run failed).
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     for path in &cli.plugins {
         moc_api::native::host::load_plugin(path)?;
     }
     match cli.command {
-        Command::Plugins { json } => print_plugins(json),
+        Command::Plugins { json } => print_plugins(json)?,
         Command::Env { command } => match command {
-            EnvCommand::Describe { name } => crate::envcmd::describe(&name),
-            EnvCommand::Bench { name, steps, seed } => crate::envcmd::bench(&name, steps, seed),
+            EnvCommand::Describe { name } => crate::envcmd::describe(&name)?,
+            EnvCommand::Bench { name, steps, seed } => crate::envcmd::bench(&name, steps, seed)?,
+            EnvCommand::Trace {
+                name,
+                config,
+                steps,
+                seed,
+                teacher,
+                teacher_seed,
+            } => crate::envcmd::cli_trace(
+                &name,
+                &config,
+                steps,
+                seed,
+                teacher.as_deref(),
+                teacher_seed,
+            )?,
+            EnvCommand::Drive { name, config } => crate::envcmd::drive(&name, &config)?,
         },
-        Command::Train(args) => crate::train::cli_train(&args),
-        Command::Run(args) => crate::runner::cli_run(&args),
-        Command::Report(args) => crate::report::cli_report(&args),
-        Command::Bench(args) => crate::bench::cli_bench(&args),
+        Command::Train(args) => train(args)?,
+        Command::Run(args) => return run_manifest(&args),
+        Command::Report(args) => {
+            crate::report::write_report(&args.dir, &args.merge)?;
+            eprintln!("moc: report: {}", args.dir.join("report.md").display());
+        }
+        Command::Bench(args) => crate::bench::cli_bench(&args)?,
+        Command::Slurm(args) => slurm_command(args, cli.plugins)?,
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `moc train`: the run, then a last line of JSON with `env_steps`, `wall_seconds`,
+/// `env_steps_per_second`, `mean_reward_last20`, `success_rate_last20` (over the last 20
+/// training episodes).
+fn train(args: TrainArgs) -> anyhow::Result<()> {
+    let summary = crate::train::command::run_train(&crate::train::command::TrainOptions {
+        env: args.env,
+        agent: args.agent,
+        curriculum: args.curriculum,
+        teacher: args.teacher,
+        steps: args.steps,
+        seed: args.seed,
+        set: args.set,
+        out: args.out,
+    })?;
+    let num = |x: f64| {
+        if x.is_finite() {
+            serde_json::json!(x)
+        } else {
+            serde_json::Value::Null
+        }
+    };
+    println!(
+        "{}",
+        serde_json::json!({
+            "env_steps": summary.env_steps,
+            "wall_seconds": num(summary.wall_seconds),
+            "env_steps_per_second": num(summary.env_steps_per_second),
+            "mean_reward_last20": num(summary.mean_reward_last20),
+            "success_rate_last20": num(summary.success_rate_last20),
+        })
+    );
+    Ok(())
+}
+
+/// `moc run`: validate, run, then write the report of the output directory.
+fn run_manifest(args: &RunArgs) -> anyhow::Result<ExitCode> {
+    let shard = args
+        .shard
+        .as_deref()
+        .map(crate::runner::parse_shard)
+        .transpose()?;
+    let result = crate::runner::run_manifest(&crate::runner::RunRequest {
+        manifest: args.manifest.clone(),
+        out: args.out.clone(),
+        jobs: args.jobs,
+        shard,
+        resume: args.resume,
+        no_report: args.no_report,
+    })?;
+    let summary = result.summary;
+    let report = match result.report {
+        Some(path) => path.display().to_string(),
+        None => "not written (--no-report)".to_string(),
+    };
+    eprintln!(
+        "moc: {} run(s) done, {} skipped (finished before), {} failed; report: {report}",
+        summary.done,
+        summary.skipped,
+        summary.failed.len(),
+    );
+    if summary.failed.is_empty() {
+        return Ok(ExitCode::SUCCESS);
+    }
+    eprintln!(
+        "moc: error: {} run(s) failed (listed in the report; `--resume` retries them):",
+        summary.failed.len()
+    );
+    for (id, why) in &summary.failed {
+        eprintln!("moc:   {id}: {why}");
+    }
+    Ok(ExitCode::from(EXIT_RUNS_FAILED))
+}
+
+fn slurm_command(args: SlurmArgs, plugins: Vec<PathBuf>) -> anyhow::Result<()> {
+    use crate::slurm::{SubmitOptions, SubmitOutcome};
+    if let Some(SlurmCommand::Status { dir }) = &args.command {
+        println!("{}", crate::slurm::status::sweep_status(dir)?);
+        return Ok(());
+    }
+    let (Some(manifest), Some(out)) = (args.manifest, args.out) else {
+        anyhow::bail!("moc slurm: give MANIFEST and --out DIR (or `moc slurm status DIR`)");
+    };
+    let outcome = crate::slurm::submit(&SubmitOptions {
+        manifest,
+        out: out.clone(),
+        plugins,
+        shards: args.shards,
+        partition: args.partition,
+        time: args.time,
+        cpus_per_task: args.cpus_per_task,
+        resume: args.resume,
+        dry_run: args.dry_run,
+    })?;
+    match outcome {
+        SubmitOutcome::DryRun { scripts } => {
+            for (path, text) in scripts {
+                println!("# {}\n{text}", path.display());
+            }
+            eprintln!("moc: dry run: nothing written, nothing submitted");
+        }
+        SubmitOutcome::AllDone { runs } => {
+            eprintln!(
+                "moc: all {runs} runs of {} are done; nothing submitted",
+                out.display()
+            );
+        }
+        SubmitOutcome::Submitted {
+            submission: s,
+            unfinished,
+            runs,
+        } => {
+            println!("array job {}", s.array_job);
+            println!("report job {}", s.report_job);
+            eprintln!(
+                "moc: array job {} runs shard(s) {} of {} ({unfinished} of {runs} runs); report job {} \
+                 writes {} after it; `moc slurm status {}` shows where it stands",
+                s.array_job,
+                crate::slurm::script::array_spec(&s.tasks),
+                s.shards,
+                s.report_job,
+                out.join("report.md").display(),
+                out.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 fn print_plugins(json: bool) -> anyhow::Result<()> {
-    let plugins = moc_api::registry::plugins();
+    // Test fakes (`register_test_plugin!`) stay usable by name but are not listed.
+    let plugins: Vec<_> = moc_api::registry::plugins()
+        .into_iter()
+        .filter(|p| !p.test_only)
+        .collect();
     if json {
         let list: Vec<serde_json::Value> = plugins
             .iter()

@@ -8,7 +8,9 @@ pub mod envcmd;
 pub mod fsutil;
 pub mod moc;
 pub mod report;
+pub mod runlog;
 pub mod runner;
+pub mod slurm;
 pub mod train;
 
 /// Force-links the built-in plugin crates so their registrations exist in this binary.

@@ -1,7 +1,26 @@
-//! Test kit for testing modules in isolation, without the simulator: a deterministic fake
-//! environment with a settable task space, a fake agent, and a recording teacher.
+//! Test kit for testing plugins in isolation, without the host or the simulator.
+//!
+//! - Fakes: a deterministic [`FakeEnv`] with settable start and goal, a [`FakeAgent`] with a
+//!   differentiable [`LinearCritic`], and a [`RecordingTeacher`]. They are registered as
+//!   `testkit/fake-env` and `testkit/fake-agent` (usable in manifests, not listed by
+//!   `moc plugins`).
+//! - Contract checkers, each returning an error that names the broken rule: [`check_env`] (an
+//!   env config), [`check_agent`] (an agent config, on the fake env), [`check_module`] (a
+//!   curriculum module, with Base-RNN weights generated here, gradient included) and
+//!   [`check_teacher`] (a teacher config; the synthetic envs and students are in [`teacher`]).
+
+mod agent;
+mod env;
+mod module;
+
+pub use agent::check_agent;
+pub use env::check_env;
+pub use module::check_module;
 
 use std::sync::{Arc, Mutex};
+
+pub mod teacher;
+pub use teacher::{TeacherCheck, TeacherOp, check_teacher, check_teacher_ops};
 
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -31,6 +50,8 @@ pub struct FakeEnvConfig {
     pub success_radius: f32,
     /// Panic on the `n`-th step (for failure-handling tests); 0 never.
     pub panic_at_step: u64,
+    /// Declared [`EnvSpec::task_resample_every`] (episodes sharing a target task).
+    pub task_resample_every: usize,
 }
 
 impl Default for FakeEnvConfig {
@@ -40,6 +61,7 @@ impl Default for FakeEnvConfig {
             episode_length: 20,
             success_radius: 0.1,
             panic_at_step: 0,
+            task_resample_every: 1,
         }
     }
 }
@@ -51,7 +73,7 @@ impl EnvConfig for FakeEnvConfig {
     }
 }
 
-crate::register_plugin!(
+crate::register_test_plugin!(
     Env,
     "testkit/fake-env",
     FakeEnvConfig,
@@ -86,6 +108,7 @@ impl FakeEnv {
             goal: Some(BoxSpace::uniform(d, -1.0, 1.0)),
             initial_state: Some(BoxSpace::uniform(d, -1.0, 1.0)),
             episode_length: config.episode_length,
+            task_resample_every: config.task_resample_every.max(1),
             layout: Some(crate::env::Layout {
                 x_range: [-1.0, 1.0],
                 y_range: [-1.0, 1.0],
@@ -251,7 +274,7 @@ impl AgentConfig for FakeAgentConfig {
     }
 }
 
-crate::register_plugin!(
+crate::register_test_plugin!(
     Agent,
     "testkit/fake-agent",
     FakeAgentConfig,
