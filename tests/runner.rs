@@ -145,6 +145,48 @@ fn task_budgets_override_the_budget_of_their_task_only() {
 }
 
 #[test]
+fn env_threads_reach_every_run_and_are_checked_against_n_envs() {
+    setup();
+    let plain = manifest::parse("m.toml", &manifest_text(4000, 1000), Path::new(".")).unwrap();
+    assert_eq!(plain.env_threads, 1);
+    let json = serde_json::to_string(&plain.expand()).unwrap();
+    assert!(
+        !json.contains("env_threads"),
+        "one thread stays out of sweep.json (older sweeps resume unchanged)"
+    );
+    let text = manifest_text(4000, 1000).replace("n_envs = 2", "n_envs = 2\nenv_threads = 2");
+    let m = manifest::parse("m.toml", &text, Path::new(".")).unwrap();
+    let again = manifest::parse("again.toml", &m.to_toml(), Path::new(".")).unwrap();
+    assert_eq!(m, again, "env_threads survives the canonical TOML");
+    let runs = m.expand().runs;
+    assert!(!runs.is_empty());
+    for r in &runs {
+        assert_eq!(
+            (r.env_threads, r.run_spec().env_threads),
+            (2, 2),
+            "{}",
+            r.id
+        );
+    }
+    for (bad, want) in [
+        (
+            "env_threads = 3",
+            "3 threads for 2 env copies: expected 1..=2",
+        ),
+        ("env_threads = 0", "positive"),
+    ] {
+        let text = manifest_text(4000, 1000).replace("n_envs = 2", &format!("n_envs = 2\n{bad}"));
+        let err = manifest::parse("m.toml", &text, Path::new("."))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("env_threads") && err.contains(want),
+            "{bad}: {err}"
+        );
+    }
+}
+
+#[test]
 fn manifest_round_trips() {
     setup();
     let text = manifest_text(4000, 1000)

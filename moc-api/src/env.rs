@@ -386,11 +386,11 @@ mod tests {
         spec: EnvSpec,
         x: f64,
         t: usize,
-        threads: Arc<Mutex<HashSet<std::thread::ThreadId>>>,
+        threads: Arc<Mutex<HashSet<String>>>,
     }
 
     impl Logistic {
-        fn boxed(threads: &Arc<Mutex<HashSet<std::thread::ThreadId>>>) -> Box<dyn Environment> {
+        fn boxed(threads: &Arc<Mutex<HashSet<String>>>) -> Box<dyn Environment> {
             Box::new(Self {
                 spec: EnvSpec {
                     name: "test/logistic".into(),
@@ -423,7 +423,7 @@ mod tests {
             self.threads
                 .lock()
                 .unwrap()
-                .insert(std::thread::current().id());
+                .insert(std::thread::current().name().unwrap_or("").to_string());
             // Enough work per step that the pool's threads overlap.
             for _ in 0..2000 {
                 self.x = (3.9 * self.x * (1.0 - self.x) + 0.01 * action[0] as f64).rem_euclid(1.0);
@@ -445,8 +445,9 @@ mod tests {
         }
     }
 
-    /// Bits of 40 steps of 6 copies on `threads` threads, and the threads that stepped.
-    fn run(threads: usize) -> (Vec<u32>, usize) {
+    /// Bits of 40 steps of 6 copies on `threads` threads, and the names of the threads that
+    /// stepped.
+    fn run(threads: usize) -> (Vec<u32>, HashSet<String>) {
         let seen = Arc::new(Mutex::new(HashSet::new()));
         let mut v = VecEnv::from_envs((0..6).map(|_| Logistic::boxed(&seen)).collect()).unwrap();
         v.set_threads(threads).unwrap();
@@ -464,22 +465,25 @@ mod tests {
                 bits.push(s.reward.to_bits());
             }
         }
-        let n = seen.lock().unwrap().len();
-        (bits, n)
+        let names = seen.lock().unwrap().clone();
+        (bits, names)
     }
 
     #[test]
     fn steps_are_the_same_bits_whatever_the_thread_count() {
+        let caller = std::thread::current().name().unwrap_or("").to_string();
         let (one, used_one) = run(1);
-        assert_eq!(used_one, 1);
+        assert_eq!(used_one, HashSet::from([caller]));
         // Copies really differ (a test that every copy got copy 0's action would pass otherwise).
         assert_ne!(one[0], one[2]);
         for threads in [2, 3, 6] {
             let (bits, used) = run(threads);
             assert_eq!(bits, one, "{threads} threads");
+            // The pool's threads step the copies, never the caller (how many of them take
+            // work is the scheduler's business, not asserted: the machine may be loaded).
             assert!(
-                used > 1,
-                "{threads} threads: only {used} thread stepped the copies"
+                !used.is_empty() && used.iter().all(|n| n.starts_with("moc-env-")),
+                "{threads} threads: stepped on {used:?}"
             );
         }
     }
