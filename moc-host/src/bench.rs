@@ -1,12 +1,16 @@
 //! `moc bench ...`: benchmarks printed as ratios against a reference measured in the same
-//! command.
+//! command, as min / median / max over `--pairs K` pairs run back to back (never one sample),
+//! with the machine's load before and after.
 //!
-//! `moc bench ppo [--peer] [--pairs K] [--steps N] [--set KEY=VALUE]...`: PPO training
-//! env-steps per second (rollout + update, one thread) with RL-Zoo's Pendulum-v1 settings and
-//! SB3's defaults and MlpPolicy (see [`rl_zoo_pendulum_agent`]). With `--peer`, each of the
-//! `K` repeats is a pair run back to back: Stable-Baselines3 on the same settings
-//! (`PEERS/run.sh sb3_pendulum_speed.py N`, one thread), then moc; the summary is min / median
-//! / max of each side and of the per-pair ratio, with the machine's load before and after.
+//! - `moc bench ppo [--peer] [--threads T] [--pairs K] [--steps N] [--set KEY=VALUE]...`: PPO
+//!   training env-steps per second (rollout + update) with RL-Zoo's Pendulum-v1 settings and
+//!   SB3's defaults and MlpPolicy (see [`rl_zoo_pendulum_agent`]). With `--peer`, each pair is
+//!   Stable-Baselines3 on the same settings (`PEERS/run.sh sb3_pendulum_speed.py N`, one
+//!   thread), then moc; without it and with `T > 1`, moc with its env copies on one thread,
+//!   then on `T`.
+//! - `moc bench ppo-learning`: learning against SB3 per seed, Welch's test.
+//! - `moc bench sweep --jobs J`: a sweep's throughput with `--jobs J` over `--jobs 1`.
+//! - `moc bench moc-overhead`: MOC's wall time over plain PPO's.
 //!
 //! The shared helpers ([`Samples`], [`load_average`], [`run_peer`]) serve every benchmark.
 
@@ -148,7 +152,7 @@ pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
         "ppo" => bench_ppo(args),
         "ppo-learning" => bench_ppo_learning(args),
         "sweep" => bench_sweep(args),
-        "moc-overhead" => bench_moc_overhead(&args.env, args.steps.unwrap_or(20_000)),
+        "moc-overhead" => bench_moc_overhead(args),
         other => anyhow::bail!(
             "unknown benchmark `{other}` (available: ppo, ppo-learning, sweep, moc-overhead)"
         ),
@@ -516,17 +520,22 @@ pub fn overhead_agent() -> serde_json::Value {
     })
 }
 
-/// `moc bench moc-overhead --env E --steps N`: wall time of MOC (all four modules, Bellman
-/// objective) over plain PPO on the same env, agent, budget and seed, measured back to back in
-/// one process. Goal: <= 1.15.
-fn bench_moc_overhead(env: &str, steps: u64) -> anyhow::Result<()> {
+/// `moc bench moc-overhead [--env E] [--steps N] [--pairs K]`: wall time of MOC (all four
+/// modules, Bellman objective) over plain PPO on the same env, agent, budget and seed; each of
+/// the `K` pairs runs PPO then MOC back to back in one process, and the summary is min /
+/// median / max of each side and of the per-pair ratio. Goal: <= 1.15.
+fn bench_moc_overhead(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    if args.pairs == 0 {
+        anyhow::bail!("--pairs 0: need at least one pair");
+    }
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build_global();
-    let env = if env == "classic/pendulum" {
+    let steps = args.steps.unwrap_or(20_000);
+    let env = if args.env == "classic/pendulum" {
         "point-maze"
     } else {
-        env
+        args.env.as_str()
     };
     let run = |curriculum: Option<serde_json::Value>| {
         train(
@@ -535,22 +544,54 @@ fn bench_moc_overhead(env: &str, steps: u64) -> anyhow::Result<()> {
             &mut NoObserver,
         )
     };
-    let ppo = run(None)?;
-    let moc = run(Some(serde_json::json!({ "type": "moc" })))?;
-    let ratio = moc.wall_seconds / ppo.wall_seconds;
+    let load_before = load_average();
+    eprintln!(
+        "moc bench moc-overhead: {env}, {steps} env steps, {} pair(s); {}",
+        args.pairs,
+        show_load(load_before)
+    );
+    let (mut ppo, mut moc, mut ratios) =
+        (Samples::default(), Samples::default(), Samples::default());
+    let mut env_steps = 0;
+    for i in 0..args.pairs {
+        let p = run(None)?;
+        let m = run(Some(serde_json::json!({ "type": "moc" })))?;
+        env_steps = p.env_steps;
+        let ratio = m.wall_seconds / p.wall_seconds;
+        eprintln!(
+            "  pair {}: PPO {:.2} s, MOC {:.2} s, ratio {ratio:.3}",
+            i + 1,
+            p.wall_seconds,
+            m.wall_seconds
+        );
+        ppo.0.push(p.wall_seconds);
+        moc.0.push(m.wall_seconds);
+        ratios.0.push(ratio);
+    }
+    let load_after = load_average();
     println!(
-        "{env}, {} env steps: PPO {:.2} s, MOC {:.2} s, MOC / PPO = {ratio:.3} (goal <= 1.15)",
-        ppo.env_steps, ppo.wall_seconds, moc.wall_seconds
+        "moc-overhead on {env}, {env_steps} env steps per run, min / median / max over {} pair(s):",
+        args.pairs
+    );
+    println!("  PPO: {} s", ppo.show(2));
+    println!("  MOC: {} s", moc.show(2));
+    println!("  MOC / PPO per pair: {} (goal <= 1.15)", ratios.show(3));
+    println!(
+        "  before: {}; after: {}",
+        show_load(load_before),
+        show_load(load_after)
     );
     println!(
         "{}",
         serde_json::json!({
             "bench": "moc-overhead",
             "env": env,
-            "env_steps": ppo.env_steps,
-            "ppo_wall_seconds": ppo.wall_seconds,
-            "moc_wall_seconds": moc.wall_seconds,
-            "ratio": ratio,
+            "env_steps": env_steps,
+            "ppo_wall_seconds": ppo.json(),
+            "moc_wall_seconds": moc.json(),
+            "ratio": ratios.json(),
+            "load_before": load_before,
+            "load_after": load_after,
         })
     );
     Ok(())

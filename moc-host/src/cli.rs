@@ -218,10 +218,12 @@ pub struct BenchArgs {
     /// `ppo`: run the peer (SB3) before moc in every pair and print the ratios.
     #[arg(long)]
     pub peer: bool,
-    /// `ppo`: measurements (pairs with `--peer`); min / median / max are printed.
+    /// Pairs (or repeats, for `ppo` without a baseline) run back to back; min / median / max
+    /// are printed.
     #[arg(long, default_value_t = 5)]
     pub pairs: usize,
-    /// `ppo`: threads stepping the env copies of the run.
+    /// `ppo`, `ppo-learning`: threads stepping the env copies of the run (`ppo` without
+    /// `--peer`: compared with one thread).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
     /// `ppo`: directory of the peer scripts (default `$MOC_PEERS`, else `../shared/peers`).
