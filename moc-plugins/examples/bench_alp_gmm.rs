@@ -65,8 +65,12 @@ fn load() -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
-/// The peer's median refit time in ms (one BLAS thread, `repeats` refits).
-fn peer_median_ms(peers: &std::path::Path, repeats: usize) -> Result<f64, String> {
+/// The peer's median refit time in ms (one BLAS thread, `repeats` refits) and how often it
+/// chose each k.
+fn peer_median_ms(
+    peers: &std::path::Path,
+    repeats: usize,
+) -> Result<(f64, Vec<(usize, usize)>), String> {
     let json_out =
         std::env::temp_dir().join(format!("moc-alpgmm-peer-{}.json", std::process::id()));
     let out = Command::new(peers.join("run.sh"))
@@ -89,9 +93,16 @@ fn peer_median_ms(peers: &std::path::Path, repeats: usize) -> Result<f64, String
     }
     let v: serde_json::Value =
         serde_json::from_slice(&out.stdout).map_err(|e| format!("peer output is not JSON: {e}"))?;
-    v["runs"][0]["refit_ms_median"]
+    let ms = v["runs"][0]["refit_ms_median"]
         .as_f64()
-        .ok_or_else(|| "peer output has no runs[0].refit_ms_median".to_string())
+        .ok_or_else(|| "peer output has no runs[0].refit_ms_median".to_string())?;
+    let ks = v["runs"][0]["k_chosen_counts"]
+        .as_object()
+        .ok_or_else(|| "peer output has no runs[0].k_chosen_counts".to_string())?
+        .iter()
+        .filter_map(|(k, c)| Some((k.parse().ok()?, c.as_u64()? as usize)))
+        .collect();
+    Ok((ms, ks))
 }
 
 fn main() {
@@ -114,9 +125,13 @@ fn main() {
     let load_before = load();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let (mut ours, mut theirs, mut ratios, mut ks) = (vec![], vec![], vec![], vec![]);
+    let mut peer_ks: Vec<(usize, usize)> = vec![];
     for pair in 0..pairs {
         let peer = match peer_median_ms(&peers, repeats) {
-            Ok(v) => v,
+            Ok((ms, ks)) => {
+                peer_ks.extend(ks);
+                ms
+            }
             Err(e) => {
                 eprintln!("bench_alp_gmm: {e}");
                 std::process::exit(2);
@@ -162,7 +177,21 @@ fn main() {
         show(&ours, 1),
         counts.join(", ")
     );
-    println!("  scikit-learn (one thread): {} ms", show(&theirs, 1));
+    let peer_counts: Vec<String> = (2..=10)
+        .filter_map(|k| {
+            let c: usize = peer_ks
+                .iter()
+                .filter(|(x, _)| *x == k)
+                .map(|(_, c)| c)
+                .sum();
+            (c > 0).then(|| format!("k={k}: {c}"))
+        })
+        .collect();
+    println!(
+        "  scikit-learn (one thread): {} ms (chosen {})",
+        show(&theirs, 1),
+        peer_counts.join(", ")
+    );
     println!(
         "  moc / sklearn time per pair: {} (below 1: moc faster)",
         show(&ratios, 3)

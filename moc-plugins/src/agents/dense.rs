@@ -192,10 +192,10 @@ fn block<const I: u8, const R: usize>(
     }
     for (p, b_row) in b.chunks_exact(n).take(k).enumerate() {
         let bp: &[f32; COLS] = b_row[j..j + COLS].try_into().expect("COLS values");
-        for r in 0..R {
+        for (r, acc_row) in acc.iter_mut().enumerate() {
             let av = a.at(i + r, p);
-            for l in 0..COLS {
-                acc[r][l] = av.mul_add(bp[l], acc[r][l]);
+            for (x, &bl) in acc_row.iter_mut().zip(bp) {
+                *x = av.mul_add(bl, *x);
             }
         }
     }
