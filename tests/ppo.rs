@@ -269,8 +269,9 @@ fn env_threads_give_the_same_run() {
 
 /// Learning parity with SB3 in CI: RL-Zoo's Pendulum-v1 settings (SB3's MlpPolicy: 64-64
 /// tanh, orthogonal init), 100k env steps, seeds 0, 1, 2; each must reach a mean return of the
-/// last 20 training episodes of at least -400 (SB3 on the same settings: -144 / -158 / -218;
-/// a random policy: about -1200). About 10 s of CPU per seed in the dev profile.
+/// last 20 training episodes of at least -400 (a random policy: about -1200; SB3 on the same
+/// settings and seeds, side by side: `moc bench ppo-learning --peer`, docs/benchmarks.md).
+/// A few seconds of CPU per seed in the dev profile.
 #[test]
 fn ppo_solves_pendulum_with_rl_zoo_settings() {
     moc_host::link_builtin_plugins();
