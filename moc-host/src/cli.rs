@@ -219,8 +219,8 @@ pub struct BenchArgs {
     #[arg(long)]
     pub peer: bool,
     /// Pairs (or repeats, for `ppo` without a baseline) run back to back; min / median / max
-    /// are printed.
-    #[arg(long, default_value_t = 5)]
+    /// are printed (`--repeats` is the same option).
+    #[arg(long, alias = "repeats", default_value_t = 5)]
     pub pairs: usize,
     /// `ppo`, `ppo-learning`: threads stepping the env copies of the run (`ppo` without
     /// `--peer`: compared with one thread).

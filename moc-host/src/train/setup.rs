@@ -79,12 +79,17 @@ pub fn build_learners(
     }
     let agent_cfg = typed_config::<dyn AgentConfig>(PluginKind::Agent, &spec.agent)
         .map_err(at(PartKind::Agent))?;
-    // The agent's discount with its defaults filled (a manifest usually leaves it out).
-    let gamma = moc_api::registry::config_json(&*agent_cfg)
-        .map_err(at(PartKind::Agent))?
+    // The agent's discount and entropy coefficient with its defaults filled (a manifest
+    // usually leaves them out): MOC's outer objective uses both.
+    let agent_json = moc_api::registry::config_json(&*agent_cfg).map_err(at(PartKind::Agent))?;
+    let gamma = agent_json
         .get("gamma")
         .and_then(|g| g.as_f64())
         .unwrap_or(0.99) as f32;
+    let entropy_coef = agent_json
+        .get("ent_coef")
+        .and_then(|g| g.as_f64())
+        .unwrap_or(0.0) as f32;
     let seed = mix(spec.seed, streams::CURRICULUM);
     let curriculum: Box<dyn Curriculum> = if let Some(c) = &spec.curriculum {
         typed_config::<dyn CurriculumConfig>(PluginKind::Curriculum, c)
@@ -93,6 +98,7 @@ pub fn build_learners(
                     env: env_spec.clone(),
                     n_envs: spec.n_envs,
                     gamma,
+                    entropy_coef,
                     seed,
                     run_id: spec.run_id.clone(),
                 })

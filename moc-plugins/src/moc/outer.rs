@@ -1,0 +1,430 @@
+//! The outer step (Algorithm 1, step 6): minimise the outer objective over the generator's
+//! parameters `theta_h`, on the transitions that ran under the current outer episode's
+//! curricula.
+//!
+//! ```text
+//! rows      = transitions whose Rollout::tags is a generation of this outer episode
+//! c, theta  = generate(stored detached inputs of those generations; theta_h)   (autodiff)
+//! c_row     = c[generation of row] + (stored context - generated context)      (its constant
+//!                                                                               exploration noise)
+//! F_row     = F(phi(s), phi(s'); theta_b of the potential)                     (shaping.rs)
+//! r_row     = Rollout::rewards - Rollout::shaping                              (env reward)
+//! J         = objective(s, a, r, s', 1 - d, c, F, ...)   e.g. the soft Bellman error of Q
+//! theta_h  <- Adam(theta_h, dJ/dtheta_h)
+//! ```
+//! Gradients reach `theta_h` through `c` (every per-episode module and the memory read) and
+//! through `F` (the potential). The recurrent states and the memory enter as the detached
+//! values the generation started from (truncated BPTT of one outer episode), and the agent's
+//! parameters are constants: the outer gradient is first-order (docs/moc.md).
+
+use moc_api::backend::{Tensor, TensorData, tensor1, tensor2, to_vec};
+use moc_api::burn::tensor::Int;
+use moc_api::{Agent, LearnStats, MocError, ModuleEffect, OuterBatch, Result, Rollout};
+use rand::Rng;
+
+use super::curriculum::MocCurriculum;
+
+/// An outer batch's rows, grouped by the generation they ran under.
+struct Grouped {
+    /// Rollout indices, each generation's contiguous.
+    rows: Vec<usize>,
+    /// Where each row came from in the caller's `indices`.
+    positions: Vec<usize>,
+    /// Generation ids, in group order.
+    tags: Vec<u64>,
+    /// Group of each row.
+    gen_of_row: Vec<usize>,
+    /// Rows of each group.
+    ranges: Vec<std::ops::Range<usize>>,
+}
+use super::generation::generate;
+use super::params::gradients;
+
+impl MocCurriculum {
+    /// Indices of the transitions of `rollout` that ran under a generation of the current
+    /// outer episode (an integer compare of [`Rollout::tags`]).
+    pub fn eligible_transitions(&self, rollout: &Rollout) -> Result<Vec<usize>> {
+        self.check_rollout(rollout)?;
+        Ok(rollout
+            .tags
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| self.records.contains_key(t))
+            .map(|(i, _)| i)
+            .collect())
+    }
+
+    fn check_rollout(&self, r: &Rollout) -> Result<()> {
+        let n = r.len();
+        let ok = r.obs_dim == self.layout.obs_dim
+            && r.context_dim == self.layout.context_dim
+            && r.obs.len() == n * r.obs_dim
+            && r.next_obs.len() == n * r.obs_dim
+            && r.contexts.len() == n * r.context_dim
+            && r.actions.len() == n * r.act_dim
+            && [
+                r.shaping.len(),
+                r.tags.len(),
+                r.terminated.len(),
+                r.log_probs.len(),
+            ]
+            .iter()
+            .all(|&m| m == n);
+        if !ok {
+            return Err(MocError::invalid(format!(
+                "moc: rollout of {n} transitions with observations of {} and contexts of {} \
+                 values (or ragged columns); this curriculum has observations of {} and \
+                 contexts of {}",
+                r.obs_dim, r.context_dim, self.layout.obs_dim, self.layout.context_dim
+            )));
+        }
+        Ok(())
+    }
+
+    /// The rows `indices` grouped by generation: each generation's rows contiguous, so the
+    /// potential of a generation is one plain matrix product over its rows.
+    fn group(&self, rollout: &Rollout, indices: &[usize]) -> Result<Grouped> {
+        if indices.is_empty() {
+            return Err(MocError::invalid("moc: outer loss on no transitions"));
+        }
+        let mut tags: Vec<u64> = vec![];
+        for &i in indices {
+            let tag = rollout.tags[i];
+            if !self.records.contains_key(&tag) {
+                return Err(MocError::invalid(format!(
+                    "moc: transition {i} ran under generation {tag}, not one of this outer episode"
+                )));
+            }
+            if !tags.contains(&tag) {
+                tags.push(tag);
+            }
+        }
+        let gen_of = |i: usize| {
+            tags.iter()
+                .position(|t| *t == rollout.tags[i])
+                .expect("listed")
+        };
+        // Positions in `indices`, stably sorted by generation (the sampled order within one).
+        let mut positions: Vec<usize> = (0..indices.len()).collect();
+        positions.sort_by_key(|&p| gen_of(indices[p]));
+        let rows: Vec<usize> = positions.iter().map(|&p| indices[p]).collect();
+        let gen_of_row: Vec<usize> = rows.iter().map(|&i| gen_of(i)).collect();
+        let ranges = (0..tags.len())
+            .map(|j| {
+                let start = gen_of_row.partition_point(|&g| g < j);
+                start..gen_of_row.partition_point(|&g| g <= j)
+            })
+            .collect();
+        Ok(Grouped {
+            rows,
+            positions,
+            tags,
+            gen_of_row,
+            ranges,
+        })
+    }
+
+    /// The outer loss on transitions `indices` of `rollout` with parameter tensors `p`.
+    fn loss_with(
+        &self,
+        p: &[Tensor<2>],
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<Tensor<1>> {
+        let critic = agent.critic().ok_or_else(|| {
+            MocError::invalid("moc needs an agent with a critic (Agent::critic returned None)")
+        })?;
+        let grouped = self.group(rollout, indices)?;
+        let (indices, order) = (&grouped.rows[..], &grouped.tags);
+        let gen_of_row: Vec<i64> = grouped.gen_of_row.iter().map(|&j| j as i64).collect();
+        let inputs: Vec<_> = order.iter().map(|t| &self.records[t].input).collect();
+        let dev = &self.device;
+        let g = generate(&self.layout, &self.generator, &self.env, p, &inputs, dev)?;
+
+        let (od, ad, cd) = (rollout.obs_dim, rollout.act_dim, rollout.context_dim);
+        let b = indices.len();
+        let gather = |src: &[f32], w: usize| -> Vec<f32> {
+            indices
+                .iter()
+                .flat_map(|&i| src[i * w..(i + 1) * w].iter().copied())
+                .collect()
+        };
+        let pick = |v: &[f32]| -> Vec<f32> { indices.iter().map(|&i| v[i]).collect() };
+        let obs = tensor2(gather(&rollout.obs, od), b, od, dev);
+        let next_obs = tensor2(gather(&rollout.next_obs, od), b, od, dev);
+        let actions = tensor2(gather(&rollout.actions, ad), b, ad, dev);
+        let not_done = tensor1(
+            indices
+                .iter()
+                .map(|&i| if rollout.terminated[i] { 0.0 } else { 1.0 })
+                .collect(),
+            dev,
+        );
+        let row_gen = Tensor::<1, Int>::from_data(TensorData::new(gen_of_row.clone(), [b]), dev);
+        let context = if cd == 0 {
+            Tensor::zeros([b, 0], dev)
+        } else {
+            // Each episode's exploration noise is a constant offset from its generation's
+            // context (zero for the memory read and other contexts).
+            let offsets: Vec<f32> = indices
+                .iter()
+                .zip(&gen_of_row)
+                .flat_map(|(&i, &j)| {
+                    let generated = &self.records[&order[j as usize]].context;
+                    rollout.contexts[i * cd..(i + 1) * cd]
+                        .iter()
+                        .zip(generated)
+                        .map(|(s, c)| s - c)
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+            g.context.clone().select(0, row_gen) + tensor2(offsets, b, cd, dev)
+        };
+        let shaping = self.shaping_tensor(
+            &g.thetas,
+            &grouped.ranges,
+            obs.clone(),
+            next_obs.clone(),
+            not_done.clone(),
+        )?;
+        // The rollout's rewards include the F the episode ran under; the target adds the
+        // (differentiable) F back, so the env reward is what enters here.
+        let env_rewards: Vec<f32> = indices
+            .iter()
+            .map(|&i| rollout.rewards[i] - rollout.shaping[i])
+            .collect();
+        let (advantages, returns) = if self.objective.needs_advantages() {
+            let (adv, ret) = rollout.gae(self.gamma, self.config.gae_lambda);
+            (
+                Some(tensor1(pick(&adv), dev)),
+                Some(tensor1(pick(&ret), dev)),
+            )
+        } else {
+            (None, None)
+        };
+        let batch = OuterBatch {
+            obs,
+            actions,
+            rewards: tensor1(env_rewards, dev),
+            next_obs,
+            not_done,
+            context,
+            shaping,
+            old_log_probs: tensor1(pick(&rollout.log_probs), dev),
+            advantages,
+            returns,
+            gamma: self.gamma,
+            entropy_coef: self.entropy_coef,
+            seed,
+        };
+        self.objective.loss(&batch, critic)
+    }
+
+    /// `F(s, s')` of the rows (grouped by generation: rows `ranges[j]` ran under generation
+    /// `j`), differentiable in the potential's generated `theta_b` (zeros without a potential
+    /// module).
+    fn shaping_tensor(
+        &self,
+        thetas: &[Tensor<2>],
+        ranges: &[std::ops::Range<usize>],
+        obs: Tensor<2>,
+        next_obs: Tensor<2>,
+        not_done: Tensor<1>,
+    ) -> Result<Tensor<1>> {
+        let [b, od] = obs.dims();
+        let (Some(k), Some(shaping)) = (self.layout.potential, self.shaping) else {
+            return Ok(Tensor::zeros([b], &self.device));
+        };
+        let slot = &self.layout.slots[k];
+        let (p, hidden) = (slot.base.shape.param_count(), slot.base.shape.hidden);
+        // y(s) and y(s') of each generation's rows with its own theta_b, from a zero hidden
+        // state; then [y(s) of all rows, y(s') of all rows] through the module's effect.
+        let (mut y_s, mut y_next) = (vec![], vec![]);
+        for (j, r) in ranges.iter().enumerate() {
+            let n = r.len();
+            let theta = thetas[k].clone().slice([j..j + 1, 0..p]);
+            let x = Tensor::cat(
+                vec![
+                    obs.clone().slice([r.clone(), 0..od]),
+                    next_obs.clone().slice([r.clone(), 0..od]),
+                ],
+                0,
+            );
+            let (y, _) = slot
+                .base
+                .step(theta, x, Tensor::zeros([2 * n, hidden], &self.device));
+            let out = y.dims()[1];
+            y_s.push(y.clone().slice([0..n, 0..out]));
+            y_next.push(y.slice([n..2 * n, 0..out]));
+        }
+        y_s.extend(y_next);
+        let y = Tensor::cat(y_s, 0);
+        let effect = slot
+            .module
+            .effect(&self.env, y)
+            .map_err(|e| e.context(slot.label(k)))?;
+        let ModuleEffect::Potential { phi, .. } = effect else {
+            self.layout.check_effect(k, &effect)?;
+            unreachable!("check_effect rejects a non-potential from a potential module");
+        };
+        if phi.dims()[0] != 2 * b {
+            return Err(MocError::invalid(format!(
+                "{}: potential of {} values for {} states",
+                slot.label(k),
+                phi.dims()[0],
+                2 * b
+            )));
+        }
+        let phi_s = phi.clone().slice(0..b);
+        let phi_next = phi.slice(b..2 * b);
+        Ok(shaping.term_tensor(phi_s, phi_next, not_done))
+    }
+
+    /// The outer loss on transitions `indices` of `rollout` (no update).
+    pub fn outer_loss(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<f32> {
+        self.check_rollout(rollout)?;
+        let p = self.params.tensors(&self.device, false);
+        Ok(to_vec(self.loss_with(&p, agent, rollout, indices, seed)?)[0])
+    }
+
+    /// The gradient of the outer loss for every parameter tensor, in the order of
+    /// [`MocCurriculum::parameters`] (`None` where no gradient arrived).
+    pub fn outer_gradients(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<Vec<Option<Vec<f32>>>> {
+        self.check_rollout(rollout)?;
+        let p = self.params.tensors(&self.device, true);
+        let loss = self.loss_with(&p, agent, rollout, indices, seed)?;
+        Ok(gradients(&p, &loss.backward()))
+    }
+
+    /// One Adam step on the outer loss of `indices`; returns the loss before the step.
+    pub fn outer_update(
+        &mut self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<f32> {
+        self.check_rollout(rollout)?;
+        let p = self.params.tensors(&self.device, true);
+        let loss = self.loss_with(&p, agent, rollout, indices, seed)?;
+        let value = to_vec(loss.clone())[0];
+        if !value.is_finite() {
+            return Err(MocError::Numeric(format!("moc outer loss is {value}")));
+        }
+        let grads = gradients(&p, &loss.backward());
+        self.adam
+            .step(&mut self.params, &grads, self.config.outer_lr as f32);
+        self.plain_params = None;
+        Ok(value)
+    }
+
+    /// `F(s, s')` as the outer step recomputes it for `indices` (values in the order of
+    /// `indices`; compare with [`Rollout::shaping`], what the episodes ran under).
+    pub fn recomputed_shaping(&self, rollout: &Rollout, indices: &[usize]) -> Result<Vec<f32>> {
+        self.check_rollout(rollout)?;
+        let grouped = self.group(rollout, indices)?;
+        let p = self.params.tensors(&self.device, false);
+        let inputs: Vec<_> = grouped
+            .tags
+            .iter()
+            .map(|t| &self.records[t].input)
+            .collect();
+        let dev = &self.device;
+        let g = generate(&self.layout, &self.generator, &self.env, &p, &inputs, dev)?;
+        let od = rollout.obs_dim;
+        let rows = &grouped.rows;
+        let b = rows.len();
+        let gather = |src: &[f32]| -> Vec<f32> {
+            rows.iter()
+                .flat_map(|&i| src[i * od..(i + 1) * od].iter().copied())
+                .collect()
+        };
+        let not_done = rows
+            .iter()
+            .map(|&i| if rollout.terminated[i] { 0.0 } else { 1.0 })
+            .collect();
+        let f = to_vec(self.shaping_tensor(
+            &g.thetas,
+            &grouped.ranges,
+            tensor2(gather(&rollout.obs), b, od, dev),
+            tensor2(gather(&rollout.next_obs), b, od, dev),
+            tensor1(not_done, dev),
+        )?);
+        // Back to the order of `indices`.
+        let mut out = vec![0.0; b];
+        for (j, &p) in grouped.positions.iter().enumerate() {
+            out[p] = f[j];
+        }
+        Ok(out)
+    }
+
+    /// The end of outer episode t' (`after_learn`): `outer_steps` Adam steps on batches of
+    /// its transitions, then outer episode t' + 1 begins (every copy generates again at its
+    /// next episode, from the updated parameters).
+    pub(super) fn outer_episode_end(
+        &mut self,
+        agent: &mut dyn Agent,
+        rollout: &Rollout,
+    ) -> Result<LearnStats> {
+        let eligible = self.eligible_transitions(rollout)?;
+        let mut losses = vec![];
+        if !eligible.is_empty() {
+            for _ in 0..self.config.outer_steps {
+                let take = self.config.outer_batch.min(eligible.len());
+                let idx: Vec<usize> = (0..take)
+                    .map(|_| eligible[self.rng.random_range(0..eligible.len())])
+                    .collect();
+                let seed = self.rng.random();
+                losses.push(self.outer_update(&*agent, rollout, &idx, seed)? as f64);
+            }
+        }
+        let mut stats = LearnStats::new();
+        if !losses.is_empty() {
+            stats.insert(
+                "moc/outer_loss".into(),
+                losses.iter().sum::<f64>() / losses.len() as f64,
+            );
+        }
+        stats.insert("moc/outer_transitions".into(), eligible.len() as f64);
+        if self.shaping.is_some() {
+            // What the reward curriculum does to the task reward: F over all transitions, and
+            // F and the env reward at terminations (the point maze's success).
+            let mean = |v: &mut dyn Iterator<Item = f32>| {
+                let (s, n) = v.fold((0.0f64, 0usize), |(s, n), x| (s + x as f64, n + 1));
+                (n > 0).then(|| s / n as f64)
+            };
+            let ends = || (0..rollout.len()).filter(|&i| rollout.terminated[i]);
+            let all = mean(&mut rollout.shaping.iter().copied());
+            let f_end = mean(&mut ends().map(|i| rollout.shaping[i]));
+            let r_end = mean(&mut ends().map(|i| rollout.rewards[i] - rollout.shaping[i]));
+            for (key, v) in [
+                ("moc/shaping_mean", all),
+                ("moc/shaping_at_termination", f_end),
+                ("moc/env_reward_at_termination", r_end),
+            ] {
+                if let Some(v) = v {
+                    stats.insert(key.into(), v);
+                }
+            }
+        }
+        self.records.clear();
+        for copy in &mut self.copies {
+            copy.current = None;
+        }
+        Ok(stats)
+    }
+}
