@@ -228,10 +228,15 @@ pub trait EnvConfig: Send + Sync + std::fmt::Debug {
     fn build(&self) -> Result<Box<dyn Environment>>;
 }
 
-/// `N` copies of one environment stepped together.
+/// `N` copies of one environment stepped together, on one thread or several.
+///
+/// With `threads > 1` ([`VecEnv::set_threads`]) the copies are stepped in parallel on a pool
+/// owned by this `VecEnv`. Each copy is stepped by exactly one thread and the results are
+/// collected in copy order, so the steps are the same bits whatever the thread count.
 pub struct VecEnv {
     envs: Vec<Box<dyn Environment>>,
     spec: EnvSpec,
+    pool: Option<rayon::ThreadPool>,
 }
 
 impl VecEnv {
@@ -242,7 +247,11 @@ impl VecEnv {
         }
         let envs = (0..n).map(|_| config.build()).collect::<Result<Vec<_>>>()?;
         let spec = envs[0].spec().clone();
-        Ok(Self { envs, spec })
+        Ok(Self {
+            envs,
+            spec,
+            pool: None,
+        })
     }
 
     /// Wraps existing copies (all must share one spec).
@@ -256,7 +265,41 @@ impl VecEnv {
                 "VecEnv copies have different specs",
             ));
         }
-        Ok(Self { envs, spec })
+        Ok(Self {
+            envs,
+            spec,
+            pool: None,
+        })
+    }
+
+    /// Steps the copies on `threads` threads from now on (1: the calling thread alone). An
+    /// error for 0 or for more threads than copies (a thread without a copy never works).
+    pub fn set_threads(&mut self, threads: usize) -> Result<()> {
+        if threads == 0 || threads > self.envs.len() {
+            return Err(crate::MocError::invalid(format!(
+                "env_threads = {threads}: expected 1..={} (one thread per env copy at most; \
+                 n_envs = {})",
+                self.envs.len(),
+                self.envs.len()
+            )));
+        }
+        self.pool = if threads == 1 {
+            None
+        } else {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(|i| format!("moc-env-{i}"))
+                    .build()
+                    .map_err(|e| crate::MocError::invalid(format!("env threads: {e}")))?,
+            )
+        };
+        Ok(())
+    }
+
+    /// Threads stepping the copies.
+    pub fn threads(&self) -> usize {
+        self.pool.as_ref().map_or(1, |p| p.current_num_threads())
     }
 
     /// Number of copies.
@@ -280,8 +323,10 @@ impl VecEnv {
     }
 
     /// Steps every copy with its slice of `actions` (`len() * action_dim` values, copy-major).
-    /// An error names the copy that failed.
+    /// An error names the copy that failed (the first in copy order; with several threads the
+    /// other copies may have been stepped).
     pub fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>> {
+        use rayon::prelude::*;
         let a = self.spec.action.dim();
         if actions.len() != a * self.envs.len() {
             return Err(crate::MocError::invalid(format!(
@@ -291,15 +336,30 @@ impl VecEnv {
                 self.envs.len()
             )));
         }
-        self.envs
-            .iter_mut()
-            .zip(actions.chunks_exact(a))
-            .enumerate()
-            .map(|(i, (env, act))| {
-                env.step(act)
-                    .map_err(|e| e.context(format!("env copy {i}")))
-            })
-            .collect()
+        let step = |(i, (env, act)): (usize, (&mut Box<dyn Environment>, &[f32]))| {
+            env.step(act)
+                .map_err(|e| e.context(format!("env copy {i}")))
+        };
+        match &self.pool {
+            None => self
+                .envs
+                .iter_mut()
+                .zip(actions.chunks_exact(a))
+                .enumerate()
+                .map(step)
+                .collect(),
+            Some(pool) => {
+                let envs = &mut self.envs;
+                let steps: Vec<Result<Step>> = pool.install(|| {
+                    envs.par_iter_mut()
+                        .zip(actions.par_chunks_exact(a))
+                        .enumerate()
+                        .map(step)
+                        .collect()
+                });
+                steps.into_iter().collect()
+            }
+        }
     }
 
     /// Copy `i`.
@@ -310,5 +370,138 @@ impl VecEnv {
     /// Copy `i`, mutably.
     pub fn env_mut(&mut self, i: usize) -> &mut dyn Environment {
         self.envs[i].as_mut()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashSet;
+    use std::sync::{Arc, Mutex};
+
+    /// A chaotic 1-D map (`x <- 3.9 x (1 - x) + 0.01 a`, wrapped into (0, 1)), which records the
+    /// threads that step it. Copies differ by their reset seed, so a mixed-up copy order or a
+    /// shared state shows in the observations.
+    struct Logistic {
+        spec: EnvSpec,
+        x: f64,
+        t: usize,
+        threads: Arc<Mutex<HashSet<String>>>,
+    }
+
+    impl Logistic {
+        fn boxed(threads: &Arc<Mutex<HashSet<String>>>) -> Box<dyn Environment> {
+            Box::new(Self {
+                spec: EnvSpec {
+                    name: "test/logistic".into(),
+                    observation: BoxSpace::uniform(1, 0.0, 1.0),
+                    action: BoxSpace::uniform(1, -1.0, 1.0),
+                    goal: None,
+                    initial_state: None,
+                    episode_length: 50,
+                    layout: None,
+                    task_resample_every: 1,
+                },
+                x: 0.5,
+                t: 0,
+                threads: threads.clone(),
+            })
+        }
+    }
+
+    impl Environment for Logistic {
+        fn spec(&self) -> &EnvSpec {
+            &self.spec
+        }
+        fn reset(&mut self, seed: u64, _task: &TaskSpec) -> Result<Vec<f32>> {
+            self.x = 0.1 + 0.8 * (seed % 1000) as f64 / 1000.0;
+            self.t = 0;
+            Ok(vec![self.x as f32])
+        }
+        fn step(&mut self, action: &[f32]) -> Result<Step> {
+            self.spec.check_action(action)?;
+            self.threads
+                .lock()
+                .unwrap()
+                .insert(std::thread::current().name().unwrap_or("").to_string());
+            // Enough work per step that the pool's threads overlap.
+            for _ in 0..2000 {
+                self.x = (3.9 * self.x * (1.0 - self.x) + 0.01 * action[0] as f64).rem_euclid(1.0);
+            }
+            self.t += 1;
+            Ok(Step {
+                obs: vec![self.x as f32],
+                reward: self.x as f32,
+                terminated: false,
+                truncated: self.t >= self.spec.episode_length,
+                info: Info::default(),
+            })
+        }
+        fn sample_task(&self, _rng: &mut dyn RngCore) -> TaskSpec {
+            TaskSpec::default()
+        }
+        fn snapshot(&self) -> StateSnapshot {
+            StateSnapshot::default()
+        }
+    }
+
+    /// Bits of 40 steps of 6 copies on `threads` threads, and the names of the threads that
+    /// stepped.
+    fn run(threads: usize) -> (Vec<u32>, HashSet<String>) {
+        let seen = Arc::new(Mutex::new(HashSet::new()));
+        let mut v = VecEnv::from_envs((0..6).map(|_| Logistic::boxed(&seen)).collect()).unwrap();
+        v.set_threads(threads).unwrap();
+        assert_eq!(v.threads(), threads);
+        for i in 0..6 {
+            v.reset(i, 17 * i as u64 + 3, &TaskSpec::default()).unwrap();
+        }
+        let mut bits = vec![];
+        for t in 0..40 {
+            let actions: Vec<f32> = (0..6)
+                .map(|i| ((t * 7 + i) % 5) as f32 / 5.0 - 0.4)
+                .collect();
+            for s in v.step(&actions).unwrap() {
+                bits.push(s.obs[0].to_bits());
+                bits.push(s.reward.to_bits());
+            }
+        }
+        let names = seen.lock().unwrap().clone();
+        (bits, names)
+    }
+
+    #[test]
+    fn steps_are_the_same_bits_whatever_the_thread_count() {
+        let caller = std::thread::current().name().unwrap_or("").to_string();
+        let (one, used_one) = run(1);
+        assert_eq!(used_one, HashSet::from([caller]));
+        // Copies really differ (a test that every copy got copy 0's action would pass otherwise).
+        assert_ne!(one[0], one[2]);
+        for threads in [2, 3, 6] {
+            let (bits, used) = run(threads);
+            assert_eq!(bits, one, "{threads} threads");
+            // The pool's threads step the copies, never the caller (how many of them take
+            // work is the scheduler's business, not asserted: the machine may be loaded).
+            assert!(
+                !used.is_empty() && used.iter().all(|n| n.starts_with("moc-env-")),
+                "{threads} threads: stepped on {used:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_thread_counts_and_failing_copies_are_clear_errors() {
+        let seen = Arc::new(Mutex::new(HashSet::new()));
+        let mut v = VecEnv::from_envs((0..2).map(|_| Logistic::boxed(&seen)).collect()).unwrap();
+        for bad in [0, 3] {
+            let e = v.set_threads(bad).unwrap_err().to_string();
+            assert!(e.contains("env_threads") && e.contains("1..=2"), "{e}");
+        }
+        v.set_threads(2).unwrap();
+        v.reset(0, 1, &TaskSpec::default()).unwrap();
+        v.reset(1, 2, &TaskSpec::default()).unwrap();
+        let e = v.step(&[0.0, f32::NAN]).unwrap_err().to_string();
+        assert!(e.contains("env copy 1") && e.contains("NaN"), "{e}");
+        let e = v.step(&[0.0]).unwrap_err().to_string();
+        assert!(e.contains("expected 2 copies"), "{e}");
     }
 }

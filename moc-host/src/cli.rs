@@ -219,17 +219,38 @@ pub struct ReportArgs {
 /// `moc bench ...`.
 #[derive(Args, Debug, Clone)]
 pub struct BenchArgs {
-    /// Which benchmark: `ppo`, `moc-overhead`, `alp-gmm`.
+    /// Which benchmark: `ppo`, `ppo-learning`, `sweep`, `moc-overhead`.
     pub which: String,
     /// Env for the training benchmarks.
     #[arg(long, default_value = "classic/pendulum")]
     pub env: String,
-    /// Env steps for the training benchmarks.
-    #[arg(long, default_value_t = 20_000)]
-    pub steps: u64,
-    /// Repeated measurements (`moc-overhead`: alternating PPO / MOC pairs).
-    #[arg(long, default_value_t = 5)]
-    pub repeats: usize,
+    /// Env steps for the training benchmarks (default 20,000; `ppo-learning`: 100,000).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// `ppo`: run the peer (SB3) before moc in every pair and print the ratios.
+    #[arg(long)]
+    pub peer: bool,
+    /// Pairs (or repeats, for `ppo` without a baseline) run back to back; min / median / max
+    /// are printed (`--repeats` is the same option).
+    #[arg(long, alias = "repeats", default_value_t = 5)]
+    pub pairs: usize,
+    /// `ppo`, `ppo-learning`: threads stepping the env copies of the run (`ppo` without
+    /// `--peer`: compared with one thread).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// `ppo`: directory of the peer scripts (default `$MOC_PEERS`, else `../shared/peers`).
+    #[arg(long)]
+    pub peers: Option<PathBuf>,
+    /// `ppo`, `ppo-learning`: agent settings over the benchmark's, `KEY=VALUE` (e.g.
+    /// `activation=relu`).
+    #[arg(long = "set")]
+    pub set: Vec<String>,
+    /// `ppo-learning`: seeds `0..N` (a side).
+    #[arg(long, default_value_t = 10)]
+    pub seeds: usize,
+    /// `sweep`: parallel runs compared with one at a time.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
 }
 
 /// Exit status when some runs of a sweep failed (the report lists them); invalid input and I/O
@@ -307,9 +328,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Train(args) => train(args)?,
         Command::Run(args) => return run_manifest(&args),
         Command::Report(args) => report(args)?,
-        Command::Bench(args) => {
-            crate::bench::cli_bench(&args.which, &args.env, args.steps, args.repeats)?
-        }
+        Command::Bench(args) => crate::bench::cli_bench(&args)?,
         Command::Slurm(args) => slurm_command(args, cli.plugins)?,
     }
     Ok(ExitCode::SUCCESS)

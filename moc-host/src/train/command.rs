@@ -43,7 +43,7 @@ fn set_field(table: &mut serde_json::Value, key: &str, value: &str) -> anyhow::R
 }
 
 /// Builds the [`RunSpec`] of `moc train` (defaults: 1 env copy, 20 evaluations of 10
-/// episodes, no checkpoints). `--set` keys: `n_envs`, `eval_every`, `eval_episodes`,
+/// episodes, no checkpoints). `--set` keys: `n_envs`, `env_threads`, `eval_every`, `eval_episodes`,
 /// `checkpoint_every` (run), `env.K`, `curriculum.K`, `teacher.K`, and otherwise the agent's
 /// (`agent.` prefix optional, applied through `AgentConfig::set`). The run id is
 /// `ENV__METHOD__sSEED`, as a manifest run's.
@@ -70,6 +70,7 @@ pub fn spec_from_options(opts: &TrainOptions) -> anyhow::Result<RunSpec> {
         budget: opts.steps,
         seed: opts.seed,
         n_envs: 1,
+        env_threads: 1,
         eval_every: (opts.steps / 20).max(1),
         eval_episodes: 10,
         checkpoint_every: 0,
@@ -89,6 +90,7 @@ pub fn spec_from_options(opts: &TrainOptions) -> anyhow::Result<RunSpec> {
         };
         match k {
             "n_envs" => spec.n_envs = parse_u(v)? as usize,
+            "env_threads" => spec.env_threads = parse_u(v)? as usize,
             "eval_every" => spec.eval_every = parse_u(v)?,
             "eval_episodes" => spec.eval_episodes = parse_u(v)? as usize,
             "checkpoint_every" => spec.checkpoint_every = parse_u(v)?,

@@ -54,7 +54,7 @@ use rollout::{HeldTarget, Slot};
 pub type TrainResult<T> = anyhow::Result<T>;
 
 /// Everything one run needs.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunSpec {
     /// Env config table with `type` (e.g. `{"type": "point-maze", "layout": "open"}`).
     pub env: serde_json::Value,
@@ -70,6 +70,10 @@ pub struct RunSpec {
     pub seed: u64,
     /// Env copies stepped together.
     pub n_envs: usize,
+    /// Threads stepping the env copies (1: the training thread alone; at most `n_envs`).
+    /// Results are the same bits whatever the count.
+    #[serde(default = "one_thread")]
+    pub env_threads: usize,
     /// Evaluation period in env steps, with a first evaluation at env step 0 (0: only a final
     /// evaluation).
     pub eval_every: u64,
@@ -80,6 +84,30 @@ pub struct RunSpec {
     /// The run's id, unique in its sweep (given to the curriculum: files it writes carry it).
     #[serde(default)]
     pub run_id: String,
+}
+
+fn one_thread() -> usize {
+    1
+}
+
+/// Empty configs, budget 0, seed 0, one env copy on one thread, no evaluation or checkpoints.
+impl Default for RunSpec {
+    fn default() -> Self {
+        Self {
+            env: serde_json::Value::Null,
+            agent: serde_json::Value::Null,
+            curriculum: None,
+            teacher: None,
+            budget: 0,
+            seed: 0,
+            n_envs: 1,
+            env_threads: 1,
+            eval_every: 0,
+            eval_episodes: 0,
+            checkpoint_every: 0,
+            run_id: String::new(),
+        }
+    }
 }
 
 /// One evaluation: deterministic actions, `eval_episodes` episodes on the env's default task
