@@ -1474,7 +1474,11 @@ curriculum = { type = "moc", outer_lr = 1e-2 }
             .success()
     );
     let (k, w) = (metrics_and_visits(&killed), metrics_and_visits(&whole));
-    assert_eq!(w[0].1.lines().count(), 1 + 8, "header and 8 evaluations");
+    assert_eq!(
+        w[0].1.lines().count(),
+        1 + 1 + 8,
+        "header, the step-0 evaluation and 8 more"
+    );
     assert!(w[0].2.lines().count() > 10, "planned goals recorded");
     assert_eq!(k.len(), w.len());
     for (k, w) in k.iter().zip(&w) {
