@@ -101,6 +101,9 @@ pub enum EnvCommand {
     Bench {
         /// Registered env name.
         name: String,
+        /// Env config fields as a JSON object, e.g. `{"skip_frame": 3}`.
+        #[arg(long, default_value = "{}")]
+        config: String,
         /// Number of env steps.
         #[arg(long, default_value_t = 10_000)]
         steps: u64,
@@ -271,7 +274,12 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Plugins { json } => print_plugins(json)?,
         Command::Env { command } => match command {
             EnvCommand::Describe { name } => crate::envcmd::describe(&name)?,
-            EnvCommand::Bench { name, steps, seed } => crate::envcmd::bench(&name, steps, seed)?,
+            EnvCommand::Bench {
+                name,
+                config,
+                steps,
+                seed,
+            } => crate::envcmd::bench(&name, &config, steps, seed)?,
             EnvCommand::Trace {
                 name,
                 config,

@@ -12,9 +12,25 @@ use serde_json::{Value, json};
 
 /// Builds the env registered as `name` with its default config.
 pub fn build(name: &str) -> anyhow::Result<Box<dyn Environment>> {
+    build_with(name, "{}")
+}
+
+/// The env config of a `--config` JSON object with `type` set to `name`.
+fn config_json(name: &str, config: &str) -> anyhow::Result<Value> {
+    let mut env: Value =
+        serde_json::from_str(config).map_err(|e| anyhow::anyhow!("--config: not JSON: {e}"))?;
+    let fields = env
+        .as_object_mut()
+        .ok_or_else(|| anyhow::anyhow!("--config: expected a JSON object, got {config}"))?;
+    fields.insert("type".into(), json!(name));
+    Ok(env)
+}
+
+/// Builds the env registered as `name` with the config fields of the JSON object `config`.
+pub fn build_with(name: &str, config: &str) -> anyhow::Result<Box<dyn Environment>> {
     let config = moc_api::registry::typed_config::<dyn EnvConfig>(
         PluginKind::Env,
-        &json!({ "type": name }),
+        &config_json(name, config)?,
     )?;
     config
         .build()
@@ -61,8 +77,9 @@ pub fn describe(name: &str) -> anyhow::Result<()> {
 
 /// Steps one copy of env `name` `steps` times with seeded uniform random actions (resetting
 /// when an episode ends) and prints a last line of JSON with the speed.
-pub fn bench(name: &str, steps: u64, seed: u64) -> anyhow::Result<()> {
-    let mut env = build(name)?;
+/// `config` is a JSON object of env config fields (e.g. `{"skip_frame": 3}`).
+pub fn bench(name: &str, config: &str, steps: u64, seed: u64) -> anyhow::Result<()> {
+    let mut env = build_with(name, config)?;
     let action_space = env.spec().action.clone();
     anyhow::ensure!(
         action_space.is_bounded(),
@@ -88,6 +105,7 @@ pub fn bench(name: &str, steps: u64, seed: u64) -> anyhow::Result<()> {
     let seconds = start.elapsed().as_secs_f64();
     let out = json!({
         "env": name,
+        "config": serde_json::from_str::<Value>(config)?,
         "steps": steps,
         "seconds": seconds,
         "steps_per_second": steps as f64 / seconds.max(1e-12),
@@ -263,12 +281,7 @@ pub fn cli_trace(
     teacher: Option<&str>,
     teacher_seed: u64,
 ) -> anyhow::Result<()> {
-    let mut env: Value =
-        serde_json::from_str(config).map_err(|e| anyhow::anyhow!("--config: not JSON: {e}"))?;
-    let fields = env
-        .as_object_mut()
-        .ok_or_else(|| anyhow::anyhow!("--config: expected a JSON object, got {config}"))?;
-    fields.insert("type".into(), json!(name));
+    let env = config_json(name, config)?;
     let teacher = teacher
         .map(|t| serde_json::from_str(t).map_err(|e| anyhow::anyhow!("--teacher: not JSON: {e}")))
         .transpose()?;

@@ -33,6 +33,26 @@ pub const ROBOT_PENETRATION_LIMIT: f32 = 0.0095;
 /// (`Stage.check_feasiblity_of_stage`: contact distance < -0.03).
 pub const STAGE_PENETRATION_LIMIT: f32 = 0.03;
 
+/// Collision group of the stage wall's boxes.
+const WALL: Group = Group::GROUP_1;
+/// Collision group of the fingers' upper links.
+const UPPER_LINK: Group = Group::GROUP_2;
+/// The wall never meets an upper link: anywhere within the joint limits an upper link stays
+/// more than the 2 cm contact prediction distance away from the wall and from the other
+/// fingers' upper links (`tests::excluded_pairs_never_come_within_the_prediction_distance`),
+/// so rapier would find no contact between them; the groups spare the narrow phase 25 of its
+/// ~58 collider pairs per physics step (their bounding boxes overlap nearly always).
+const WALL_GROUPS: InteractionGroups = InteractionGroups::new(
+    WALL,
+    Group::ALL.difference(UPPER_LINK),
+    InteractionTestMode::And,
+);
+const UPPER_LINK_GROUPS: InteractionGroups = InteractionGroups::new(
+    UPPER_LINK,
+    Group::ALL.difference(WALL).difference(UPPER_LINK),
+    InteractionTestMode::And,
+);
+
 /// A block to place in the scene.
 #[derive(Clone, Copy, Debug)]
 pub struct BlockInit {
@@ -117,6 +137,57 @@ fn world_inertia(l: &LinkInertial, pose: &Pose) -> rapier3d::math::Matrix {
     r * rapier3d::math::Matrix::from_diagonal(Vector::from(l.inertia)) * r.transpose()
 }
 
+/// The stage wall (`edu/frame_wall.stl`) as boxes: pose and half extents of one box per edge
+/// of its inner polygon, thick outwards so nothing tunnels through it.
+fn wall_boxes() -> Vec<(Pose, [f32; 3])> {
+    let thickness = 0.02;
+    let n = hulls::WALL_ANGLES.len();
+    (0..n)
+        .map(|k| {
+            let (a0, a1) = (hulls::WALL_ANGLES[k], hulls::WALL_ANGLES[(k + 1) % n]);
+            let p0 = Vector::new(a0.cos(), a0.sin(), 0.0) * hulls::WALL_INNER_RADIUS;
+            let p1 = Vector::new(a1.cos(), a1.sin(), 0.0) * hulls::WALL_INNER_RADIUS;
+            let along = p1 - p0;
+            let mid = (p0 + p1) * 0.5;
+            let outward = mid.normalize();
+            let centre = mid
+                + outward * (thickness / 2.0)
+                + Vector::new(0.0, 0.0, hulls::WALL_HEIGHT / 2.0 - 0.001);
+            let yaw = along.y.atan2(along.x);
+            (
+                Pose::from_parts(centre, Rotation::from_rotation_z(yaw)),
+                [
+                    along.length() / 2.0,
+                    thickness / 2.0,
+                    hulls::WALL_HEIGHT / 2.0,
+                ],
+            )
+        })
+        .collect()
+}
+
+/// Rapier's settings for the scene, with `solver_iterations` velocity iterations.
+fn integration_parameters(solver_iterations: usize) -> IntegrationParameters {
+    IntegrationParameters {
+        dt: DT,
+        num_solver_iterations: solver_iterations.max(1),
+        // Contacts here move by millimetres: rapier's default 5 cm recycling distance would
+        // keep stale contact points while a fingertip slides along a block.
+        normalized_contact_recycle_distance: 1e-3,
+        // Bullet solves Coulomb friction per contact point; rapier's default simplified
+        // model adds a twist constraint that stops a pushed block from turning.
+        friction_model: FrictionModel::Coulomb,
+        // No continuous collision detection, as in CausalWorld (PyBullet runs CCD only for
+        // bodies given a swept-sphere radius; CausalWorld gives none). Rapier's CCD clamps
+        // the motion of fast links at their time of impact, which Bullet never does, and
+        // its sweeps recompute the hulls' mass properties every step (9% of the time).
+        // The 2 cm speculative contacts (Bullet's `contactBreakingThreshold` is 2 cm too)
+        // cover a link's travel in one 4 ms step.
+        max_ccd_substeps: 0,
+        ..Default::default()
+    }
+}
+
 /// Bullet's multibody damping force on a point mass `m` moving at `v`: `-m v (k + k|v|)`.
 fn drag(m: f32, v: Vector) -> Vector {
     -m * v * (robot::LINK_DAMPING + robot::LINK_DAMPING * v.length())
@@ -150,17 +221,7 @@ impl Sim {
     /// A scene with the fingers at joint positions `q` and velocities `v`, PD targets `q`, and
     /// the given blocks.
     pub fn new(q: &[f32; 9], v: &[f32; 9], blocks: &[BlockInit], sim: SimParams) -> Self {
-        let params = IntegrationParameters {
-            dt: DT,
-            num_solver_iterations: sim.solver_iterations.max(1),
-            // Contacts here move by millimetres: rapier's default 5 cm recycling distance would
-            // keep stale contact points while a fingertip slides along a block.
-            normalized_contact_recycle_distance: 1e-3,
-            // Bullet solves Coulomb friction per contact point; rapier's default simplified
-            // model adds a twist constraint that stops a pushed block from turning.
-            friction_model: FrictionModel::Coulomb,
-            ..Default::default()
-        };
+        let params = integration_parameters(sim.solver_iterations);
         let mut bodies = RigidBodySet::new();
         let mut colliders = ColliderSet::new();
         let mut multibody = MultibodyJointSet::new();
@@ -179,30 +240,14 @@ impl Sim {
             &mut bodies,
         );
         parts.push((table, Part::Stage));
-        // The stage wall (`edu/frame_wall.stl`): one box per edge of its inner polygon, thick
-        // outwards so nothing tunnels through it.
-        let thickness = 0.02;
-        let n = hulls::WALL_ANGLES.len();
-        for k in 0..n {
-            let (a0, a1) = (hulls::WALL_ANGLES[k], hulls::WALL_ANGLES[(k + 1) % n]);
-            let p0 = Vector::new(a0.cos(), a0.sin(), 0.0) * hulls::WALL_INNER_RADIUS;
-            let p1 = Vector::new(a1.cos(), a1.sin(), 0.0) * hulls::WALL_INNER_RADIUS;
-            let along = p1 - p0;
-            let mid = (p0 + p1) * 0.5;
-            let outward = mid.normalize();
-            let centre = mid
-                + outward * (thickness / 2.0)
-                + Vector::new(0.0, 0.0, hulls::WALL_HEIGHT / 2.0 - 0.001);
-            let yaw = along.y.atan2(along.x);
+        // The stage wall (`edu/frame_wall.stl`): one box per edge of its inner polygon.
+        for (pose, half) in wall_boxes() {
             let h = colliders.insert_with_parent(
-                ColliderBuilder::cuboid(
-                    along.length() / 2.0,
-                    thickness / 2.0,
-                    hulls::WALL_HEIGHT / 2.0,
-                )
-                .position(Pose::from_parts(centre, Rotation::from_rotation_z(yaw)))
-                .friction(STAGE_FRICTION)
-                .friction_combine_rule(multiply),
+                ColliderBuilder::cuboid(half[0], half[1], half[2])
+                    .position(pose)
+                    .collision_groups(WALL_GROUPS)
+                    .friction(STAGE_FRICTION)
+                    .friction_combine_rule(multiply),
                 stage,
                 &mut bodies,
             );
@@ -243,6 +288,11 @@ impl Sim {
                     // The body carries the URDF's mass properties; the hull adds none (and
                     // skips computing a hull inertia at every reset).
                     ColliderBuilder::new(shapes[j].clone())
+                        .collision_groups(if j == 0 {
+                            UPPER_LINK_GROUPS
+                        } else {
+                            InteractionGroups::all()
+                        })
                         .mass_properties(MassProperties::new(Vector::ZERO, 0.0, Vector::ZERO))
                         .friction(FINGER_FRICTION)
                         .friction_combine_rule(multiply),
@@ -515,5 +565,111 @@ impl Sim {
             }
         }
         (robot, stage)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `n` evenly spaced joint positions from `low - margin` to `high + margin`, and their spacing.
+    fn grid(low: f32, high: f32, margin: f32, n: usize) -> (Vec<f32>, f32) {
+        let (a, b) = (low - margin, high + margin);
+        let step = (b - a) / (n - 1) as f32;
+        ((0..n).map(|k| a + step * k as f32).collect(), step)
+    }
+
+    fn distance(pa: &Pose, a: &SharedShape, pb: &Pose, b: &SharedShape) -> f32 {
+        query::distance(pa, a.as_ref(), pb, b.as_ref())
+            .expect("convex shapes")
+            .distance
+    }
+
+    /// The pairs the collision groups leave out (upper link and wall, two upper links) stay
+    /// farther apart than the contact prediction distance for every joint position within the
+    /// URDF limits (plus 0.1 rad beyond them, as rapier's limits are soft), so rapier would
+    /// never have created a contact between them: leaving them out changes no result. The grid
+    /// is checked with its own error bound: between two grid points a link point at distance
+    /// `r` from the joint axis moves at most `r * step / 2`.
+    #[test]
+    fn excluded_pairs_never_come_within_the_prediction_distance() {
+        let prediction = integration_parameters(4).prediction_distance();
+        let upper = &link_shapes()[0];
+        // Upper links turn about their frame's x axis (the upper joint).
+        let lever = hulls::UPPER_LINK_HULL
+            .iter()
+            .map(|p| (p[1] * p[1] + p[2] * p[2]).sqrt())
+            .fold(0.0f32, f32::max);
+        let (q0s, step) = grid(
+            robot::URDF_JOINT_LOW[0],
+            robot::URDF_JOINT_HIGH[0],
+            0.1,
+            181,
+        );
+        let slack = lever * step / 2.0;
+        let walls: Vec<(Pose, SharedShape)> = wall_boxes()
+            .into_iter()
+            .map(|(p, h)| (p, SharedShape::cuboid(h[0], h[1], h[2])))
+            .collect();
+        for i in 0..3 {
+            let nearest_wall = q0s
+                .iter()
+                .flat_map(|&q0| {
+                    let pose = robot::link_poses(i, [q0, 0.0, 0.0])[0];
+                    walls.iter().map(move |(p, w)| distance(&pose, upper, p, w))
+                })
+                .fold(f32::MAX, f32::min);
+            assert!(
+                nearest_wall - slack > prediction,
+                "finger {i}'s upper link comes within {nearest_wall} m (+- {slack}) of the wall"
+            );
+            for j in i + 1..3 {
+                let mut nearest = f32::MAX;
+                for &a in &q0s {
+                    let pa = robot::link_poses(i, [a, 0.0, 0.0])[0];
+                    for &b in &q0s {
+                        let pb = robot::link_poses(j, [b, 0.0, 0.0])[0];
+                        nearest = nearest.min(distance(&pa, upper, &pb, upper));
+                    }
+                }
+                assert!(
+                    nearest - 2.0 * slack > prediction,
+                    "upper links {i} and {j} come within {nearest} m (+- {})",
+                    2.0 * slack
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn groups_leave_out_only_upper_link_and_wall_pairs() {
+        let other = InteractionGroups::all();
+        assert!(!WALL_GROUPS.test(UPPER_LINK_GROUPS));
+        assert!(!UPPER_LINK_GROUPS.test(WALL_GROUPS));
+        assert!(!UPPER_LINK_GROUPS.test(UPPER_LINK_GROUPS));
+        assert!(WALL_GROUPS.test(other) && other.test(WALL_GROUPS));
+        assert!(UPPER_LINK_GROUPS.test(other) && other.test(UPPER_LINK_GROUPS));
+        // A scene in which the groups are set: every wall box and upper link carries them.
+        let sim = Sim::new(
+            &std::array::from_fn(|k| robot::REST_POSE[k % 3]),
+            &[0.0; 9],
+            &[],
+            SimParams {
+                solver_iterations: 4,
+            },
+        );
+        let (mut walls, mut uppers) = (0, 0);
+        for (h, part) in &sim.parts {
+            let groups = sim.colliders[*h].collision_groups();
+            match part {
+                Part::Robot { link: 0, .. } => {
+                    assert_eq!(groups, UPPER_LINK_GROUPS);
+                    uppers += 1;
+                }
+                Part::Stage if groups == WALL_GROUPS => walls += 1,
+                _ => assert_eq!(groups, other),
+            }
+        }
+        assert_eq!((walls, uppers), (hulls::WALL_ANGLES.len(), 3));
     }
 }
