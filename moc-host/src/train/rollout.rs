@@ -74,6 +74,7 @@ impl Trainer<'_> {
                     if attempt == MAX_TASK_ATTEMPTS {
                         plan.task = target.clone();
                         plan.context = self.curriculum.evaluation_context(&plan.task);
+                        plan.tag = 0; // issued by no generation of the curriculum
                         let obs = self
                             .envs
                             .reset(e, reset_seed, &plan.task)
