@@ -37,11 +37,12 @@ pub const STAGE_PENETRATION_LIMIT: f32 = 0.03;
 const WALL: Group = Group::GROUP_1;
 /// Collision group of the fingers' upper links.
 const UPPER_LINK: Group = Group::GROUP_2;
-/// The wall never meets an upper link: anywhere within the joint limits an upper link stays
-/// more than the 2 cm contact prediction distance away from the wall and from the other
-/// fingers' upper links (`tests::excluded_pairs_never_come_within_the_prediction_distance`),
-/// so rapier would find no contact between them; the groups spare the narrow phase 25 of its
-/// ~58 collider pairs per physics step (their bounding boxes overlap nearly always).
+/// The wall never meets an upper link, nor two upper links each other: anywhere within the
+/// joint limits an upper link stays more than the 2 cm contact prediction distance away from
+/// the wall and from the other fingers' upper links
+/// (`tests::excluded_pairs_never_come_within_the_prediction_distance`), so rapier would find
+/// no contact between them; the groups spare the narrow phase 25 of its 56-66 collider pairs
+/// per physics step (their bounding boxes overlap nearly always).
 const WALL_GROUPS: InteractionGroups = InteractionGroups::new(
     WALL,
     Group::ALL.difference(UPPER_LINK),
