@@ -24,10 +24,11 @@ def load():
 
 
 def last_line(cmd):
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    out = subprocess.run(cmd, capture_output=True, text=True)
     lines = [l for l in out.stdout.splitlines() if l.strip()]
-    if not lines:
-        sys.exit(f"trifinger_speed: no output from {' '.join(cmd)}: {out.stderr.strip()[-300:]}")
+    if out.returncode != 0 or not lines:
+        err = " ".join(out.stderr.split())[-300:]
+        sys.exit(f"trifinger_speed: `{' '.join(cmd)}` exited {out.returncode}: {err}")
     return lines[-1]
 
 
@@ -64,7 +65,11 @@ def main():
     for t in tasks:
         if t not in TASKS:
             sys.exit(f"trifinger_speed: --tasks: unknown task `{t}`; valid: {', '.join(TASKS)}")
-    skips = [int(s) for s in args.skips.split(",")]
+    try:
+        skips = [int(s) for s in args.skips.split(",")]
+        assert all(s >= 1 for s in skips)
+    except (ValueError, AssertionError):
+        sys.exit(f"trifinger_speed: --skips: expected positive integers like 10,3, got {args.skips}")
     if args.pairs < 1 or not args.peers or not os.path.exists(os.path.join(args.peers, "run.sh")):
         sys.exit("trifinger_speed: need --pairs >= 1 and --peers DIR holding run.sh")
     if not os.access(args.moc, os.X_OK):
