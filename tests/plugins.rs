@@ -662,6 +662,7 @@ fn native_teachers_are_deterministic_and_resume_exactly_from_their_saved_state()
             budget: 3000,
             seed: 4,
             n_envs: 2,
+            env_threads: 1,
             eval_every: 500,
             eval_episodes: 3,
             checkpoint_every: 1000,
@@ -886,13 +887,16 @@ fn native_potential_module_reads_the_state_and_shapes_rewards_inside_moc() {
         budget: 400,
         seed: 2,
         n_envs: 2,
+        env_threads: 1,
         eval_every: 200,
         eval_episodes: 2,
         checkpoint_every: 0,
         run_id: "native-potential".into(),
     };
     let summary = moc_host::train::train(&spec, None, &mut moc_host::train::NoObserver).unwrap();
-    assert_eq!(summary.eval_rows.len(), 2);
+    let steps: Vec<u64> = summary.eval_rows.iter().map(|r| r.env_steps).collect();
+    // The untrained agent at step 0, the first update past 200 (2 copies x 40 steps), the end.
+    assert_eq!(steps, [0, 240, 400]);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -1,20 +1,130 @@
-//! `moc bench ...`: benchmarks printed as ratios against a reference.
+//! `moc bench ...`: benchmarks printed as ratios against a reference measured in the same
+//! command, as min / median / max over `--pairs K` pairs run back to back (never one sample),
+//! with the machine's load before and after.
 //!
-//! `moc bench ppo --env classic/pendulum --steps N`: PPO training env-steps per second
-//! (rollout + update, one thread) with RL-Zoo's Pendulum-v1 settings (n_envs 4, n_steps 1024,
-//! gae_lambda 0.95, gamma 0.9, n_epochs 10, lr 1e-3, clip 0.2, SB3's batch 64 and
-//! max_grad_norm 0.5), next to Stable-Baselines3 2.9's ~1,100 env-steps/s on one thread of
-//! this kind of machine.
+//! - `moc bench ppo [--peer] [--threads T] [--pairs K] [--steps N] [--set KEY=VALUE]...`: PPO
+//!   training env-steps per second (rollout + update) with RL-Zoo's Pendulum-v1 settings and
+//!   SB3's defaults and MlpPolicy (see [`rl_zoo_pendulum_agent`]). With `--peer`, each pair is
+//!   Stable-Baselines3 on the same settings (`PEERS/run.sh sb3_pendulum_speed.py N`, one
+//!   thread), then moc; without it and with `T > 1`, moc with its env copies on one thread,
+//!   then on `T`.
+//! - `moc bench ppo-learning`: learning against SB3 per seed, Welch's test.
+//! - `moc bench sweep --jobs J`: a sweep's throughput with `--jobs J` over `--jobs 1`.
+//! - `moc bench moc-overhead`: MOC's wall time over plain PPO's.
+//!
+//! The shared helpers ([`Samples`], [`load_average`], [`run_peer`]) serve every benchmark.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
 
 use anyhow::Context;
 
 use crate::train::{NoObserver, RunSpec, train};
 
-/// SB3 2.9 PPO (PyTorch CPU, one thread, MlpPolicy) on Pendulum-v1 with the settings above.
-pub const SB3_PPO_PENDULUM_STEPS_PER_SECOND: f64 = 1100.0;
+/// Repeated measurements of one figure.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Samples(pub Vec<f64>);
 
-/// The RL-Zoo Pendulum-v1 PPO config (with SB3's defaults where RL-Zoo sets none), as `ppo`
-/// agent JSON.
+impl Samples {
+    /// `(min, median, max)` (the median of an even count is the mean of the middle two);
+    /// NaNs for no sample.
+    pub fn min_median_max(&self) -> (f64, f64, f64) {
+        let mut v = self.0.clone();
+        if v.is_empty() {
+            return (f64::NAN, f64::NAN, f64::NAN);
+        }
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let median = if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        };
+        (v[0], median, v[n - 1])
+    }
+
+    /// `"min / median / max"` with the given number of decimals.
+    pub fn show(&self, decimals: usize) -> String {
+        let (lo, mid, hi) = self.min_median_max();
+        format!("{lo:.decimals$} / {mid:.decimals$} / {hi:.decimals$}")
+    }
+
+    /// `{"min", "median", "max", "samples"}` as JSON.
+    pub fn json(&self) -> serde_json::Value {
+        let (lo, mid, hi) = self.min_median_max();
+        serde_json::json!({ "min": lo, "median": mid, "max": hi, "samples": self.0 })
+    }
+}
+
+/// The 1, 5 and 15 minute load averages (`/proc/loadavg`), or `None` where unavailable.
+pub fn load_average() -> Option<[f64; 3]> {
+    let s = std::fs::read_to_string("/proc/loadavg").ok()?;
+    let mut it = s.split_whitespace().map(|x| x.parse::<f64>().ok());
+    Some([it.next()??, it.next()??, it.next()??])
+}
+
+/// `"load 1.23 / 0.98 / 0.75 (1 / 5 / 15 min, N cores)"`.
+pub fn show_load(load: Option<[f64; 3]>) -> String {
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    match load {
+        Some([a, b, c]) => format!("load {a:.2} / {b:.2} / {c:.2} (1 / 5 / 15 min, {cores} cores)"),
+        None => format!("load unknown ({cores} cores)"),
+    }
+}
+
+/// The peers directory: `--peers DIR`, else `$MOC_PEERS`, else `../shared/peers` (the
+/// team's layout, from the repository root).
+pub fn peers_dir(arg: Option<&Path>) -> PathBuf {
+    arg.map(Path::to_path_buf)
+        .or_else(|| std::env::var_os("MOC_PEERS").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("../shared/peers"))
+}
+
+/// Runs `PEERS/run.sh SCRIPT ARGS...` (the peer venv, one thread) and returns its stdout; an
+/// error names the script and shows the end of its stderr.
+pub fn run_peer(peers: &Path, script: &str, args: &[String]) -> anyhow::Result<String> {
+    let run = peers.join("run.sh");
+    if !run.exists() {
+        anyhow::bail!(
+            "{}: no peer runner (pass --peers DIR or set MOC_PEERS to the directory holding \
+             run.sh and {script})",
+            run.display()
+        );
+    }
+    let out = Command::new(&run)
+        .arg(script)
+        .args(args)
+        .output()
+        .with_context(|| format!("cannot start {}", run.display()))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        let tail: Vec<&str> = err.lines().rev().take(5).collect();
+        anyhow::bail!(
+            "peer {script} failed ({}): {}",
+            out.status,
+            tail.into_iter().rev().collect::<Vec<_>>().join(" | ")
+        );
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+/// The number on the last non-empty line of a peer's output (its figure).
+pub fn last_number(script: &str, stdout: &str) -> anyhow::Result<f64> {
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("");
+    line.trim()
+        .parse::<f64>()
+        .with_context(|| format!("peer {script}: last line `{line}` is not a number"))
+}
+
+/// The RL-Zoo Pendulum-v1 PPO config (n_envs 4 is the run's), with SB3's defaults and
+/// MlpPolicy where RL-Zoo sets none (batch 64, vf_coef 0.5, max_grad_norm 0.5, 64-64 Tanh
+/// nets, orthogonal init), as `ppo` agent JSON: the settings of `sb3_pendulum_speed.py` and
+/// `sb3_pendulum_learn.py`. moc also trains its Q head (`q_coef` 0.5; its own gradient clip,
+/// so the policy and value updates are unchanged).
 pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
     serde_json::json!({
         "type": "ppo",
@@ -28,48 +138,375 @@ pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
         "vf_coef": 0.5,
         "max_grad_norm": 0.5,
         "learning_rate": 1e-3,
+        "net_arch": [64, 64],
+        "activation": "tanh",
+        "ortho_init": true,
+        "log_std_init": 0.0,
+        "normalize_advantage": true,
     })
 }
 
-/// Runs benchmark `which` (`ppo`, `moc-overhead`) on `env` for `steps` env steps;
-/// `moc-overhead` measures `repeats` alternating pairs.
-pub fn cli_bench(which: &str, env: &str, steps: u64, repeats: usize) -> anyhow::Result<()> {
-    match which {
-        "ppo" => bench_ppo(env, steps),
-        "moc-overhead" => bench_moc_overhead(env, steps, repeats),
-        other => anyhow::bail!("unknown benchmark `{other}` (available: ppo, moc-overhead)"),
+/// Runs a benchmark.
+pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    match args.which.as_str() {
+        "ppo" => bench_ppo(args),
+        "ppo-learning" => bench_ppo_learning(args),
+        "sweep" => bench_sweep(args),
+        "moc-overhead" => bench_moc_overhead(&args.env, args.steps.unwrap_or(20_000), args.pairs),
+        other => anyhow::bail!(
+            "unknown benchmark `{other}` (available: ppo, ppo-learning, sweep, moc-overhead)"
+        ),
     }
 }
 
-fn bench_ppo(env: &str, steps: u64) -> anyhow::Result<()> {
-    // One thread for every rayon-parallel op of the backend (ignored if a pool exists).
+/// [`rl_zoo_pendulum_agent`] with `--set KEY=VALUE` applied through the agent's own `set`
+/// (so a bad key is the agent's clear error).
+fn bench_agent(sets: &[String]) -> anyhow::Result<serde_json::Value> {
+    use moc_api::AgentConfig;
+    use moc_api::registry::{PluginKind, typed_config};
+    let mut cfg = typed_config::<dyn AgentConfig>(PluginKind::Agent, &rl_zoo_pendulum_agent())?;
+    for kv in sets {
+        let (k, v) = kv
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("--set {kv}: expected KEY=VALUE"))?;
+        cfg.set(k.strip_prefix("agent.").unwrap_or(k), v)?;
+    }
+    Ok(moc_api::registry::config_json(&*cfg)?)
+}
+
+/// What each pair of `moc bench ppo` compares moc with.
+enum Baseline {
+    /// Nothing: repeated moc runs.
+    None,
+    /// SB3 (`--peer`).
+    Sb3,
+    /// moc with its env copies on one thread (`--threads T > 1` without `--peer`).
+    OneThread,
+}
+
+fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    let (env, steps) = (args.env.as_str(), args.steps.unwrap_or(20_000));
+    if args.pairs == 0 {
+        anyhow::bail!("--pairs 0: need at least one measurement");
+    }
+    if args.peer && env != "classic/pendulum" {
+        anyhow::bail!(
+            "--peer: no peer for `{env}` (the PPO peer is SB3 on Pendulum-v1: --env classic/pendulum)"
+        );
+    }
+    let baseline = if args.peer {
+        Baseline::Sb3
+    } else if args.threads > 1 {
+        Baseline::OneThread
+    } else {
+        Baseline::None
+    };
+    // One thread for every rayon-parallel op of the backend (ignored if a pool exists); the
+    // env threads are the VecEnv's own pool.
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build_global();
-    let summary = train(
-        &bench_spec(env, rl_zoo_pendulum_agent(), None, steps),
-        None,
-        &mut NoObserver,
-    )?;
-    let ours = summary.env_steps_per_second;
-    println!(
-        "ppo on {env}: {:.0} env-steps/s (rollout + update, one thread, {} env steps in {:.1} s)",
-        ours, summary.env_steps, summary.wall_seconds
+    let agent = bench_agent(&args.set)?;
+    let peers = peers_dir(args.peers.as_deref());
+    let spec = |threads: usize| RunSpec {
+        env_threads: threads,
+        ..bench_spec(env, agent.clone(), None, steps)
+    };
+    let moc_run = |threads: usize| -> anyhow::Result<f64> {
+        Ok(train(&spec(threads), None, &mut NoObserver)?.env_steps_per_second)
+    };
+    let load_before = load_average();
+    eprintln!(
+        "moc bench ppo: {env}, {steps} env steps, {} pair(s); {}",
+        args.pairs,
+        show_load(load_before)
     );
+    let (mut ours, mut base, mut ratios) =
+        (Samples::default(), Samples::default(), Samples::default());
+    let base_name = match baseline {
+        Baseline::None => "",
+        Baseline::Sb3 => "SB3",
+        Baseline::OneThread => "moc 1 thread",
+    };
+    for i in 0..args.pairs {
+        // The baseline first, then moc, back to back.
+        let b = match baseline {
+            Baseline::None => None,
+            Baseline::Sb3 => {
+                let script = "sb3_pendulum_speed.py";
+                Some(last_number(
+                    script,
+                    &run_peer(&peers, script, &[steps.to_string()])?,
+                )?)
+            }
+            Baseline::OneThread => Some(moc_run(1)?),
+        };
+        let v = moc_run(args.threads)?;
+        ours.0.push(v);
+        match b {
+            Some(b) => {
+                base.0.push(b);
+                ratios.0.push(v / b);
+                eprintln!(
+                    "  pair {}: {base_name} {b:.0}, moc {v:.0} env-steps/s, ratio {:.2}",
+                    i + 1,
+                    v / b
+                );
+            }
+            None => eprintln!("  run {}: moc {v:.0} env-steps/s", i + 1),
+        }
+    }
+    let load_after = load_average();
+    let threads = if args.threads == 1 {
+        "one thread".to_string()
+    } else {
+        format!("env copies on {} threads", args.threads)
+    };
     println!(
-        "reference: Stable-Baselines3 2.9 PPO, same settings, one thread: ~{:.0} env-steps/s",
-        SB3_PPO_PENDULUM_STEPS_PER_SECOND
+        "ppo on {env}, {steps} env steps per run, min / median / max over {} run(s):",
+        args.pairs
     );
+    println!("  moc ({threads}): {} env-steps/s", ours.show(0));
+    match baseline {
+        Baseline::None => {}
+        Baseline::Sb3 => {
+            println!(
+                "  Stable-Baselines3 (same settings, one thread): {} env-steps/s",
+                base.show(0)
+            );
+            println!("  moc / SB3 per pair: {}", ratios.show(2));
+        }
+        Baseline::OneThread => {
+            println!("  moc (one thread): {} env-steps/s", base.show(0));
+            println!(
+                "  {} threads / 1 thread per pair: {}",
+                args.threads,
+                ratios.show(2)
+            );
+        }
+    }
+    println!(
+        "  before: {}; after: {}",
+        show_load(load_before),
+        show_load(load_after)
+    );
+    let opt = |s: &Samples| match baseline {
+        Baseline::None => serde_json::Value::Null,
+        _ => s.json(),
+    };
     println!(
         "{}",
         serde_json::json!({
             "bench": "ppo",
             "env": env,
-            "env_steps": summary.env_steps,
-            "wall_seconds": summary.wall_seconds,
-            "env_steps_per_second": ours,
-            "sb3_env_steps_per_second": SB3_PPO_PENDULUM_STEPS_PER_SECOND,
-            "ratio_vs_sb3": ours / SB3_PPO_PENDULUM_STEPS_PER_SECOND,
+            "env_steps": steps,
+            "env_threads": args.threads,
+            "baseline": base_name,
+            "agent": agent,
+            "moc_env_steps_per_second": ours.json(),
+            "baseline_env_steps_per_second": opt(&base),
+            "ratio": opt(&ratios),
+            "load_before": load_before,
+            "load_after": load_after,
+        })
+    );
+    Ok(())
+}
+
+/// `moc bench ppo-learning [--peer] [--seeds N] [--steps S]`: learning on Pendulum-v1 with
+/// the settings of `moc bench ppo`: the mean return of the last 20 training episodes after
+/// `S` env steps (default 100k), seeds `0..N`; with `--peer`, SB3 on the same settings and
+/// seeds (`sb3_pendulum_learn.py S SEED`, run before moc for each seed) and Welch's test.
+fn bench_ppo_learning(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    use crate::report::stats::{mean, std, welch};
+    if args.seeds < 2 {
+        anyhow::bail!(
+            "--seeds {}: Welch's test needs at least 2 seeds",
+            args.seeds
+        );
+    }
+    if args.env != "classic/pendulum" {
+        anyhow::bail!("ppo-learning: the peer is SB3 on Pendulum-v1 (--env classic/pendulum)");
+    }
+    let steps = args.steps.unwrap_or(100_000);
+    let agent = bench_agent(&args.set)?;
+    let peers = peers_dir(args.peers.as_deref());
+    let load_before = load_average();
+    eprintln!(
+        "moc bench ppo-learning: {steps} env steps, seeds 0..{}; {}",
+        args.seeds,
+        show_load(load_before)
+    );
+    let (mut ours, mut theirs) = (vec![], vec![]);
+    for seed in 0..args.seeds as u64 {
+        let peer = if args.peer {
+            let script = "sb3_pendulum_learn.py";
+            let v = last_number(
+                script,
+                &run_peer(&peers, script, &[steps.to_string(), seed.to_string()])?,
+            )?;
+            theirs.push(v);
+            format!("SB3 {v:.1}, ")
+        } else {
+            String::new()
+        };
+        let spec = RunSpec {
+            seed,
+            env_threads: args.threads,
+            ..bench_spec(&args.env, agent.clone(), None, steps)
+        };
+        let s = train(&spec, None, &mut NoObserver)?;
+        ours.push(s.mean_reward_last20);
+        eprintln!("  seed {seed}: {peer}moc {:.1}", s.mean_reward_last20);
+    }
+    let show = |v: &[f64]| {
+        let list: Vec<String> = v.iter().map(|x| format!("{x:.0}")).collect();
+        format!(
+            "mean {:.1} (std {:.1}): {}",
+            mean(v),
+            std(v),
+            list.join(" / ")
+        )
+    };
+    println!(
+        "ppo-learning on {}: mean return of the last 20 training episodes at {steps} env steps, seeds 0..{}",
+        args.env, args.seeds
+    );
+    println!("  moc: {}", show(&ours));
+    let test = if args.peer {
+        println!("  Stable-Baselines3: {}", show(&theirs));
+        let w = welch(&ours, &theirs).expect("two or more seeds a side");
+        println!(
+            "  Welch's t-test, moc - SB3: difference {:.1}, t = {:.2}, df = {:.1}, p = {:.3}",
+            w.difference, w.t, w.df, w.p
+        );
+        serde_json::json!({ "difference": w.difference, "t": w.t, "df": w.df, "p": w.p })
+    } else {
+        serde_json::Value::Null
+    };
+    let load_after = load_average();
+    println!(
+        "  before: {}; after: {}",
+        show_load(load_before),
+        show_load(load_after)
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "ppo-learning",
+            "env": args.env,
+            "env_steps": steps,
+            "agent": agent,
+            "moc_mean_reward_last20": ours,
+            "sb3_mean_reward_last20": if args.peer { serde_json::json!(theirs) } else { serde_json::Value::Null },
+            "welch": test,
+            "load_before": load_before,
+            "load_after": load_after,
+        })
+    );
+    Ok(())
+}
+
+/// `moc bench sweep [--env E] [--steps N] [--jobs J] [--pairs K]`: a sweep's throughput with
+/// `J` parallel runs over one run at a time. The sweep is `2 J` seeds of PPO (the settings of
+/// `moc bench ppo`) on `E` for `N` env steps each, one final evaluation episode; each pair runs
+/// it with `--jobs 1`, then `--jobs J`, into fresh temporary directories, and the ratio is
+/// the wall-time ratio (same work).
+fn bench_sweep(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+    if args.jobs < 2 || args.pairs == 0 {
+        anyhow::bail!("sweep: needs --jobs 2 or more and --pairs 1 or more");
+    }
+    let steps = args.steps.unwrap_or(20_000);
+    let seeds = 2 * args.jobs;
+    let manifest = serde_json::json!({
+        "name": "bench-sweep",
+        "seeds": seeds,
+        "budget": steps,
+        "n_envs": 4,
+        "eval": { "every": steps, "episodes": 1 },
+        "tasks": [args.env],
+        "agent": bench_agent(&args.set)?,
+        "methods": [{ "name": "ppo" }],
+    });
+    let text = toml::to_string(&manifest).context("sweep manifest as TOML")?;
+    let prepared = crate::runner::prepare("<moc bench sweep>", &text, Path::new("."))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let scratch = std::env::temp_dir().join(format!("moc-bench-sweep-{}", std::process::id()));
+    let run = |jobs: usize, i: usize| -> anyhow::Result<f64> {
+        let out = scratch.join(format!("jobs{jobs}-{i}"));
+        let started = std::time::Instant::now();
+        let opts = crate::runner::RunOptions {
+            jobs,
+            shard: None,
+            resume: false,
+        };
+        let summary = crate::runner::run_sweep(&prepared, &out, &opts)?;
+        let wall = started.elapsed().as_secs_f64();
+        if !summary.failed.is_empty() || summary.done != seeds {
+            anyhow::bail!("sweep bench: runs failed: {:?}", summary.failed);
+        }
+        std::fs::remove_dir_all(&out).with_context(|| format!("{}", out.display()))?;
+        Ok((seeds as u64 * steps) as f64 / wall)
+    };
+    let load_before = load_average();
+    eprintln!(
+        "moc bench sweep: {seeds} runs of PPO on {}, {steps} env steps each; {}",
+        args.env,
+        show_load(load_before)
+    );
+    let (mut one, mut many, mut ratios) =
+        (Samples::default(), Samples::default(), Samples::default());
+    let result = (|| -> anyhow::Result<()> {
+        for i in 0..args.pairs {
+            let a = run(1, i)?;
+            let b = run(args.jobs, i)?;
+            eprintln!(
+                "  pair {}: --jobs 1 {a:.0}, --jobs {} {b:.0} env-steps/s, ratio {:.2}",
+                i + 1,
+                args.jobs,
+                b / a
+            );
+            one.0.push(a);
+            many.0.push(b);
+            ratios.0.push(b / a);
+        }
+        Ok(())
+    })();
+    let _ = std::fs::remove_dir_all(&scratch);
+    result?;
+    let load_after = load_average();
+    println!(
+        "sweep of {seeds} PPO runs on {}, {steps} env steps each, min / median / max over {} pair(s):",
+        args.env, args.pairs
+    );
+    println!(
+        "  --jobs 1: {} env-steps/s (all runs together)",
+        one.show(0)
+    );
+    println!("  --jobs {}: {} env-steps/s", args.jobs, many.show(0));
+    println!(
+        "  --jobs {} / --jobs 1 per pair: {}",
+        args.jobs,
+        ratios.show(2)
+    );
+    println!(
+        "  before: {}; after: {}",
+        show_load(load_before),
+        show_load(load_after)
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "bench": "sweep",
+            "env": args.env,
+            "env_steps_per_run": steps,
+            "runs": seeds,
+            "jobs": args.jobs,
+            "jobs1_env_steps_per_second": one.json(),
+            "jobs_env_steps_per_second": many.json(),
+            "ratio": ratios.json(),
+            "load_before": load_before,
+            "load_after": load_after,
         })
     );
     Ok(())
@@ -83,7 +520,7 @@ pub fn overhead_agent() -> serde_json::Value {
     })
 }
 
-/// `moc bench moc-overhead --env E --steps N --repeats R`: wall time of MOC (all four
+/// `moc bench moc-overhead --env E --steps N --repeats R` (`--repeats` is `--pairs`): wall time of MOC (all four
 /// modules, Bellman objective) over plain PPO on the same env, agent, budget and seed, as `R`
 /// alternating pairs (PPO, MOC, PPO, MOC, ...) in one process, so a change of machine load
 /// hits both sides; prints every pair and min / median / max of the ratios. Goal: <= 1.10.
@@ -215,9 +652,42 @@ fn bench_spec(
         budget: steps,
         seed: 0,
         n_envs: 4,
+        env_threads: 1,
         eval_every: 0,
         eval_episodes: 0,
         checkpoint_every: 0,
         run_id: String::new(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn min_median_max_of_odd_even_and_no_samples() {
+        assert_eq!(
+            Samples(vec![3.0, 1.0, 2.0]).min_median_max(),
+            (1.0, 2.0, 3.0)
+        );
+        assert_eq!(
+            Samples(vec![4.0, 1.0, 2.0, 10.0]).min_median_max(),
+            (1.0, 3.0, 10.0)
+        );
+        assert!(Samples(vec![]).min_median_max().1.is_nan());
+        assert_eq!(Samples(vec![1.0, 2.5, 4.0]).show(1), "1.0 / 2.5 / 4.0");
+    }
+
+    #[test]
+    fn a_peer_figure_is_the_last_number() {
+        assert_eq!(last_number("p", "warming up\n2691.5\n\n").unwrap(), 2691.5);
+        let e = last_number("p.py", "Traceback ...\nError")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("p.py") && e.contains("Error"), "{e}");
+        let e = run_peer(Path::new("/nonexistent"), "x.py", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--peers") && e.contains("MOC_PEERS"), "{e}");
     }
 }

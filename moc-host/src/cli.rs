@@ -35,7 +35,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Run a manifest (methods x tasks x seeds); with no manifest, the built-in quickstart.
     Run(RunArgs),
-    /// Merge run directories (also shards) into DIR/report.md with tables and plots.
+    /// Merge run directories (also shards) into DIR/report.md with tables and plots; with
+    /// `--json` also DIR/report.json, with `--results PAGE` a results page judging `--claims`.
     Report(ReportArgs),
     /// Benchmarks printed as ratios against a reference measured in the same run.
     Bench(BenchArgs),
@@ -205,22 +206,54 @@ pub struct ReportArgs {
     /// More directories to merge (e.g. shards from other machines).
     #[arg(long = "merge")]
     pub merge: Vec<PathBuf>,
+    /// Also write DIR/report.json: the score matrices and estimates per metric (what
+    /// `benches/rliable/rliable_estimates.py DIR/report.json --compare` checks).
+    #[arg(long)]
+    pub json: bool,
+    /// A claims file (TOML, e.g. docs/manifests/paper-claims.toml) to judge on the results page.
+    #[arg(long, requires = "results", value_name = "FILE")]
+    pub claims: Option<PathBuf>,
+    /// Write a results page (markdown) here, its figures as PNG in the directory of its name
+    /// without the extension (docs/results.md -> docs/results/).
+    #[arg(long, value_name = "PAGE")]
+    pub results: Option<PathBuf>,
 }
 
 /// `moc bench ...`.
 #[derive(Args, Debug, Clone)]
 pub struct BenchArgs {
-    /// Which benchmark: `ppo`, `moc-overhead`, `alp-gmm`.
+    /// Which benchmark: `ppo`, `ppo-learning`, `sweep`, `moc-overhead`.
     pub which: String,
     /// Env for the training benchmarks.
     #[arg(long, default_value = "classic/pendulum")]
     pub env: String,
-    /// Env steps for the training benchmarks.
-    #[arg(long, default_value_t = 20_000)]
-    pub steps: u64,
-    /// Repeated measurements (`moc-overhead`: alternating PPO / MOC pairs).
-    #[arg(long, default_value_t = 5)]
-    pub repeats: usize,
+    /// Env steps for the training benchmarks (default 20,000; `ppo-learning`: 100,000).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// `ppo`: run the peer (SB3) before moc in every pair and print the ratios.
+    #[arg(long)]
+    pub peer: bool,
+    /// Pairs (or repeats, for `ppo` without a baseline) run back to back; min / median / max
+    /// are printed (`--repeats` is the same option).
+    #[arg(long, alias = "repeats", default_value_t = 5)]
+    pub pairs: usize,
+    /// `ppo`, `ppo-learning`: threads stepping the env copies of the run (`ppo` without
+    /// `--peer`: compared with one thread).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// `ppo`: directory of the peer scripts (default `$MOC_PEERS`, else `../shared/peers`).
+    #[arg(long)]
+    pub peers: Option<PathBuf>,
+    /// `ppo`, `ppo-learning`: agent settings over the benchmark's, `KEY=VALUE` (e.g.
+    /// `activation=relu`).
+    #[arg(long = "set")]
+    pub set: Vec<String>,
+    /// `ppo-learning`: seeds `0..N` (a side).
+    #[arg(long, default_value_t = 10)]
+    pub seeds: usize,
+    /// `sweep`: parallel runs compared with one at a time.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
 }
 
 /// Exit status when some runs of a sweep failed (the report lists them); invalid input and I/O
@@ -302,13 +335,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         },
         Command::Train(args) => train(args)?,
         Command::Run(args) => return run_manifest(&args),
-        Command::Report(args) => {
-            crate::report::write_report(&args.dir, &args.merge)?;
-            eprintln!("moc: report: {}", args.dir.join("report.md").display());
-        }
-        Command::Bench(args) => {
-            crate::bench::cli_bench(&args.which, &args.env, args.steps, args.repeats)?
-        }
+        Command::Report(args) => report(args)?,
+        Command::Bench(args) => crate::bench::cli_bench(&args)?,
         Command::Slurm(args) => slurm_command(args, cli.plugins)?,
     }
     Ok(ExitCode::SUCCESS)
@@ -345,6 +373,29 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
             "success_rate_last20": num(summary.success_rate_last20),
         })
     );
+    Ok(())
+}
+
+/// `moc report`: the report, and what else was asked for, each path on stderr; each claim's
+/// verdict on stdout (`CLAIM-ID: VERDICT`).
+fn report(args: ReportArgs) -> anyhow::Result<()> {
+    let out = crate::report::report(&crate::report::ReportRequest {
+        dir: args.dir,
+        merge: args.merge,
+        json: args.json,
+        claims: args.claims,
+        results: args.results,
+    })?;
+    eprintln!("moc: report: {}", out.report.display());
+    if let Some(p) = &out.json {
+        eprintln!("moc: report json: {}", p.display());
+    }
+    if let Some(p) = &out.results {
+        eprintln!("moc: results: {}", p.display());
+    }
+    for (id, verdict) in &out.verdicts {
+        println!("claim {id}: {verdict}");
+    }
     Ok(())
 }
 

@@ -114,6 +114,9 @@ pub struct Manifest {
     pub budget: u64,
     /// Env copies per run.
     pub n_envs: usize,
+    /// Threads stepping each run's env copies (root key `env_threads`, default 1).
+    #[serde(default = "one_thread", skip_serializing_if = "is_one_thread")]
+    pub env_threads: usize,
     /// Env steps between evaluations.
     pub eval_every: u64,
     /// Episodes per evaluation.
@@ -164,6 +167,10 @@ pub struct RunPlan {
     pub budget: u64,
     /// Env copies.
     pub n_envs: usize,
+    /// Threads stepping the env copies (left out of `sweep.json` when 1, so sweeps written
+    /// before the field existed resume unchanged).
+    #[serde(default = "one_thread", skip_serializing_if = "is_one_thread")]
+    pub env_threads: usize,
     /// Evaluation period.
     pub eval_every: u64,
     /// Episodes per evaluation.
@@ -183,12 +190,21 @@ impl RunPlan {
             budget: self.budget,
             seed: self.seed,
             n_envs: self.n_envs,
+            env_threads: self.env_threads,
             eval_every: self.eval_every,
             eval_episodes: self.eval_episodes,
             checkpoint_every: self.checkpoint_every,
             run_id: self.id.clone(),
         }
     }
+}
+
+fn one_thread() -> usize {
+    1
+}
+
+fn is_one_thread(n: &usize) -> bool {
+    *n == 1
 }
 
 /// The whole expansion, written to `DIR/sweep.json`.
@@ -229,6 +245,7 @@ struct ManifestFile {
     #[serde(default)]
     task_budgets: BTreeMap<String, Positive>,
     n_envs: Option<Positive>,
+    env_threads: Option<Positive>,
     eval: Option<EvalFile>,
     checkpoint_every: Option<Positive>,
     #[serde(default)]
@@ -527,6 +544,14 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
         }
     };
     let budget = raw.budget.0;
+    let n_envs = raw.n_envs.map_or(1, |p| p.0 as usize);
+    let env_threads = raw.env_threads.map_or(1, |p| p.0 as usize);
+    if env_threads > n_envs {
+        return Err(ctx.err(
+            "env_threads",
+            format!("{env_threads} threads for {n_envs} env copies: expected 1..={n_envs}"),
+        ));
+    }
     let eval = raw.eval.unwrap_or(EvalFile {
         every: None,
         episodes: None,
@@ -659,7 +684,8 @@ pub fn parse(file: &str, text: &str, base: &Path) -> Result<Manifest, ManifestEr
         name: raw.name,
         seeds,
         budget,
-        n_envs: raw.n_envs.map_or(1, |p| p.0 as usize),
+        n_envs,
+        env_threads,
         eval_every,
         eval_episodes,
         checkpoint_every,
@@ -1017,6 +1043,7 @@ impl Manifest {
                             teacher: teacher.clone(),
                             budget: task.budget.unwrap_or(self.budget),
                             n_envs: self.n_envs,
+                            env_threads: self.env_threads,
                             eval_every: self.eval_every,
                             eval_episodes: self.eval_episodes,
                             checkpoint_every: self.checkpoint_every,
@@ -1051,6 +1078,9 @@ impl Manifest {
             root.insert("task_budgets".into(), task_budgets.into());
         }
         root.insert("n_envs".into(), self.n_envs.into());
+        if self.env_threads != 1 {
+            root.insert("env_threads".into(), self.env_threads.into());
+        }
         root.insert("checkpoint_every".into(), self.checkpoint_every.into());
         if let Some(r) = &self.reference {
             root.insert("reference".into(), r.clone().into());

@@ -8,8 +8,9 @@
 //!    finished episode (`end_episode`); observations, actions and rewards are checked finite.
 //! 2. [`update`]: the agent learns from the rollout, then the curriculum's outer step
 //!    (`after_learn`, MOC's Algorithm 1 step 6) runs on the same rollout.
-//! 3. [`evaluate`]: every `eval_every` env steps (and at the end), deterministic episodes on
-//!    the env's own task distribution.
+//! 3. [`evaluate`]: at env step 0 (before any training: learning curves start there), every
+//!    `eval_every` env steps and at the end, deterministic episodes on the env's own task
+//!    distribution.
 //! 4. [`checkpoint`]: every `checkpoint_every` env steps, the complete state, including each
 //!    copy's running episode (so a checkpoint never changes training, and a resumed run is the
 //!    uninterrupted one).
@@ -53,7 +54,7 @@ use rollout::{HeldTarget, Slot};
 pub type TrainResult<T> = anyhow::Result<T>;
 
 /// Everything one run needs.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunSpec {
     /// Env config table with `type` (e.g. `{"type": "point-maze", "layout": "open"}`).
     pub env: serde_json::Value,
@@ -69,7 +70,12 @@ pub struct RunSpec {
     pub seed: u64,
     /// Env copies stepped together.
     pub n_envs: usize,
-    /// Evaluation period in env steps (0: only a final evaluation).
+    /// Threads stepping the env copies (1: the training thread alone; at most `n_envs`).
+    /// Results are the same bits whatever the count.
+    #[serde(default = "one_thread")]
+    pub env_threads: usize,
+    /// Evaluation period in env steps, with a first evaluation at env step 0 (0: only a final
+    /// evaluation).
     pub eval_every: u64,
     /// Episodes per evaluation (0: no evaluation).
     pub eval_episodes: usize,
@@ -78,6 +84,30 @@ pub struct RunSpec {
     /// The run's id, unique in its sweep (given to the curriculum: files it writes carry it).
     #[serde(default)]
     pub run_id: String,
+}
+
+fn one_thread() -> usize {
+    1
+}
+
+/// Empty configs, budget 0, seed 0, one env copy on one thread, no evaluation or checkpoints.
+impl Default for RunSpec {
+    fn default() -> Self {
+        Self {
+            env: serde_json::Value::Null,
+            agent: serde_json::Value::Null,
+            curriculum: None,
+            teacher: None,
+            budget: 0,
+            seed: 0,
+            n_envs: 1,
+            env_threads: 1,
+            eval_every: 0,
+            eval_episodes: 0,
+            checkpoint_every: 0,
+            run_id: String::new(),
+        }
+    }
 }
 
 /// One evaluation: deterministic actions, `eval_episodes` episodes on the env's default task
@@ -322,6 +352,9 @@ impl<'a> Trainer<'a> {
 
     /// Rollout, update, evaluation and checkpoint until the budget is spent.
     fn run(mut self) -> anyhow::Result<TrainSummary> {
+        if self.evaluation_at_start_due() {
+            self.evaluate_now()?;
+        }
         while self.env_steps < self.spec.budget {
             let steps_before = self.env_steps;
             let finished = self.collect_rollout()?;

@@ -153,7 +153,8 @@ pub(super) fn build(spec: &RunSpec) -> anyhow::Result<Parts> {
         anyhow::bail!("n_envs must be at least 1");
     }
     let env_cfg = typed_config::<dyn EnvConfig>(PluginKind::Env, &spec.env)?;
-    let envs = VecEnv::new(env_cfg.as_ref(), spec.n_envs)?;
+    let mut envs = VecEnv::new(env_cfg.as_ref(), spec.n_envs)?;
+    envs.set_threads(spec.env_threads)?;
     let eval_env = env_cfg.build().context("building the evaluation env")?;
     let learners = build_learners(spec, envs.spec(), eval_env.as_ref())?;
     Ok(Parts {
