@@ -22,7 +22,9 @@ fn e<T, E: std::fmt::Debug>(r: Result<T, E>) -> Result<T, String> {
     r.map_err(|e| format!("{e:?}"))
 }
 
-const COLORS: [RGBColor; 10] = [
+// matplotlib's tab10, then six darker ones, so a sweep of up to 16 methods (the paper's
+// has 11) never shows two methods in one colour.
+const COLORS: [RGBColor; 16] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -33,6 +35,12 @@ const COLORS: [RGBColor; 10] = [
     RGBColor(127, 127, 127),
     RGBColor(188, 189, 34),
     RGBColor(23, 190, 207),
+    RGBColor(0, 0, 0),
+    RGBColor(0, 0, 128),
+    RGBColor(128, 128, 0),
+    RGBColor(0, 128, 128),
+    RGBColor(128, 0, 0),
+    RGBColor(230, 171, 2),
 ];
 
 /// The colour of the `i`-th method of the sweep (the same in every figure).
