@@ -11,13 +11,13 @@ use std::ffi::c_void;
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
 
-use super::{Origin, call_status, check_with, default_config, required, static_str, take_string};
+use super::{Origin, VTableHead, call_status, check_with, default_config, required, take_string};
 use crate::env::{
     EnvConfig, EnvSpec, Environment, Info, SnapshotRole, StateSnapshot, Step, TaskSpec,
 };
 use crate::error::{MocError, Result};
 use crate::native::{EnvVTable, RawStep, RawString, RawTask, STATUS_REJECTED, uniform_task};
-use crate::registry::{PluginInfo, PluginKind, PluginSource};
+use crate::registry::{PluginInfo, PluginKind};
 
 type Create = extern "C" fn(*const u8, usize, *mut *mut c_void, *mut RawString) -> i32;
 type SpecFn = extern "C" fn(*mut c_void, *mut RawString, *mut RawString) -> i32;
@@ -66,16 +66,17 @@ impl EnvFactory {
         vt: &EnvVTable,
         path: &str,
     ) -> std::result::Result<(PluginInfo, Self), String> {
-        let name = static_str(vt.name, "env name")?;
-        let at = |e: String| format!("env `{name}`: {e}");
-        let description = static_str(vt.description, "description").map_err(at)?;
-        let free_string = required(vt.free_string, "free_string").map_err(at)?;
+        let head = VTableHead::check(
+            PluginKind::Env,
+            vt.name,
+            vt.description,
+            vt.free_string,
+            path,
+        )?;
+        let at = |e: String| head.at(e);
+        let free_string = head.free_string;
         let f = Self {
-            origin: Origin {
-                path: path.into(),
-                kind: PluginKind::Env,
-                name: name.clone(),
-            },
+            origin: head.origin.clone(),
             check_config: vt.check_config,
             create: required(vt.create, "create").map_err(at)?,
             spec: required(vt.spec, "spec").map_err(at)?,
@@ -86,16 +87,9 @@ impl EnvFactory {
             free_string,
         };
         let default = required(vt.default_config, "default_config").map_err(at)?;
-        let config = default_config(default, free_string, &name, Default::default()).map_err(at)?;
-        let info = PluginInfo {
-            kind: PluginKind::Env,
-            name,
-            description,
-            config,
-            source: PluginSource::Native(path.into()),
-            test_only: false,
-        };
-        Ok((info, f))
+        let config = default_config(default, free_string, &head.origin.name, Default::default())
+            .map_err(at)?;
+        Ok((head.info(config), f))
     }
 
     /// Checks a config's fields with the plugin's `check_config` (if it has one).

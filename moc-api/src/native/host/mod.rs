@@ -108,6 +108,58 @@ fn record(context: *mut c_void, push: impl FnOnce(&mut Pending), null: bool) -> 
     0
 }
 
+/// The fields every kind's vtable starts with, checked: name, description and `free_string`.
+pub(crate) struct VTableHead {
+    /// Where the factory comes from (path, kind, name).
+    pub origin: Origin,
+    /// The plugin's one-line description.
+    pub description: String,
+    /// The library's string deallocator.
+    pub free_string: extern "C" fn(RawString),
+}
+
+impl VTableHead {
+    /// Reads and checks the shared fields of a `kind` vtable from the library at `path`.
+    pub(crate) fn check(
+        kind: PluginKind,
+        name: *const c_char,
+        description: *const c_char,
+        free_string: Option<extern "C" fn(RawString)>,
+        path: &str,
+    ) -> std::result::Result<Self, String> {
+        let name = static_str(name, &format!("{kind} name"))?;
+        let at = |e: String| format!("{kind} `{name}`: {e}");
+        let description = static_str(description, "description").map_err(at)?;
+        let free_string = required(free_string, "free_string").map_err(at)?;
+        Ok(Self {
+            origin: Origin {
+                path: path.into(),
+                kind,
+                name,
+            },
+            description,
+            free_string,
+        })
+    }
+
+    /// An error of this vtable: `KIND `NAME`: e`.
+    pub(crate) fn at(&self, e: String) -> String {
+        format!("{} `{}`: {e}", self.origin.kind, self.origin.name)
+    }
+
+    /// The registry's entry of this factory, with its default config.
+    pub(crate) fn info(self, config: serde_json::Value) -> PluginInfo {
+        PluginInfo {
+            kind: self.origin.kind,
+            source: PluginSource::Native(self.origin.path),
+            name: self.origin.name,
+            description: self.description,
+            config,
+            test_only: false,
+        }
+    }
+}
+
 /// A NUL-terminated static string of a vtable; an error when null or not UTF-8.
 pub(crate) fn static_str(ptr: *const c_char, what: &str) -> std::result::Result<String, String> {
     if ptr.is_null() {

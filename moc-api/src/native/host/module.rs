@@ -5,7 +5,7 @@ use std::ffi::c_void;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Origin, call_status, default_config, required, static_str, take_string};
+use super::{Origin, VTableHead, call_status, default_config, required, take_string};
 use crate::backend::Tensor;
 use crate::curriculum::{
     BaseInput, BaseRnnShape, CurriculumModule, CurriculumModuleConfig, ModuleEffect,
@@ -16,7 +16,7 @@ use crate::native::{
     ModuleDeclaration, ModuleVTable, NativeEffect, NativeShape, NativeSquash, RawModuleDeclaration,
     RawString,
 };
-use crate::registry::{PluginInfo, PluginKind, PluginSource};
+use crate::registry::{PluginInfo, PluginKind};
 
 type Create = extern "C" fn(*const u8, usize, *mut *mut c_void, *mut RawString) -> i32;
 type Describe =
@@ -40,16 +40,17 @@ impl ModuleFactory {
         vt: &ModuleVTable,
         path: &str,
     ) -> std::result::Result<(PluginInfo, Self), String> {
-        let name = static_str(vt.name, "curriculum-module name")?;
-        let at = |e: String| format!("curriculum-module `{name}`: {e}");
-        let description = static_str(vt.description, "description").map_err(at)?;
-        let free_string = required(vt.free_string, "free_string").map_err(at)?;
+        let head = VTableHead::check(
+            PluginKind::CurriculumModule,
+            vt.name,
+            vt.description,
+            vt.free_string,
+            path,
+        )?;
+        let at = |e: String| head.at(e);
+        let free_string = head.free_string;
         let f = Self {
-            origin: Origin {
-                path: path.into(),
-                kind: PluginKind::CurriculumModule,
-                name: name.clone(),
-            },
+            origin: head.origin.clone(),
             create: required(vt.create, "create").map_err(at)?,
             describe: required(vt.describe, "describe").map_err(at)?,
             shape: required(vt.shape, "shape").map_err(at)?,
@@ -57,16 +58,9 @@ impl ModuleFactory {
             free_string,
         };
         let default = required(vt.default_config, "default_config").map_err(at)?;
-        let config = default_config(default, free_string, &name, Default::default()).map_err(at)?;
-        let info = PluginInfo {
-            kind: PluginKind::CurriculumModule,
-            name,
-            description,
-            config,
-            source: PluginSource::Native(path.into()),
-            test_only: false,
-        };
-        Ok((info, f))
+        let config = default_config(default, free_string, &head.origin.name, Default::default())
+            .map_err(at)?;
+        Ok((head.info(config), f))
     }
 
     /// Creates an instance and reads its role and declaration.

@@ -12,11 +12,11 @@ use std::ffi::c_void;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Origin, call_status, check_with, default_config, required, static_str, take_bytes};
+use super::{Origin, VTableHead, call_status, check_with, default_config, required, take_bytes};
 use crate::env::TaskSpec;
 use crate::error::{MocError, Result};
 use crate::native::{NativeTarget, RawOutcome, RawString, RawTeacherInit, TeacherVTable};
-use crate::registry::{PluginInfo, PluginKind, PluginSource};
+use crate::registry::{PluginInfo, PluginKind};
 use crate::space::BoxSpace;
 use crate::teacher::{EpisodeOutcome, TaskTarget, Teacher, TeacherConfig, TeacherInit};
 
@@ -51,16 +51,17 @@ impl TeacherFactory {
         vt: &TeacherVTable,
         path: &str,
     ) -> std::result::Result<(PluginInfo, Self), String> {
-        let name = static_str(vt.name, "teacher name")?;
-        let at = |e: String| format!("teacher `{name}`: {e}");
-        let description = static_str(vt.description, "description").map_err(at)?;
-        let free_string = required(vt.free_string, "free_string").map_err(at)?;
+        let head = VTableHead::check(
+            PluginKind::Teacher,
+            vt.name,
+            vt.description,
+            vt.free_string,
+            path,
+        )?;
+        let at = |e: String| head.at(e);
+        let free_string = head.free_string;
         let f = Self {
-            origin: Origin {
-                path: path.into(),
-                kind: PluginKind::Teacher,
-                name: name.clone(),
-            },
+            origin: head.origin.clone(),
             check_config: vt.check_config,
             create: required(vt.create, "create").map_err(at)?,
             propose: required(vt.propose, "propose").map_err(at)?,
@@ -74,16 +75,9 @@ impl TeacherFactory {
         let default = required(vt.default_config, "default_config").map_err(at)?;
         let mut host_fields = serde_json::Map::new();
         host_fields.insert("target".into(), "goal".into());
-        let config = default_config(default, free_string, &name, host_fields).map_err(at)?;
-        let info = PluginInfo {
-            kind: PluginKind::Teacher,
-            name,
-            description,
-            config,
-            source: PluginSource::Native(path.into()),
-            test_only: false,
-        };
-        Ok((info, f))
+        let config =
+            default_config(default, free_string, &head.origin.name, host_fields).map_err(at)?;
+        Ok((head.info(config), f))
     }
 
     /// Checks a config's fields with the plugin's `check_config` (if it has one).
