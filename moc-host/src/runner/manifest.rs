@@ -1010,6 +1010,11 @@ impl Manifest {
             .collect()
     }
 
+    /// Env steps per run of `task`: its `task_budgets` entry, else `budget`.
+    pub fn budget_of(&self, task: &Task) -> u64 {
+        task.budget.unwrap_or(self.budget)
+    }
+
     /// Expands methods x tasks x seeds (x sweep points) into runs, in a stable order.
     pub fn expand(&self) -> Expanded {
         let mut runs = Vec::new();
@@ -1041,7 +1046,7 @@ impl Manifest {
                             agent: agent.clone(),
                             curriculum: curriculum.clone(),
                             teacher: teacher.clone(),
-                            budget: task.budget.unwrap_or(self.budget),
+                            budget: self.budget_of(task),
                             n_envs: self.n_envs,
                             env_threads: self.env_threads,
                             eval_every: self.eval_every,
