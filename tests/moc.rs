@@ -196,7 +196,7 @@ fn target(seed: u64) -> TaskSpec {
 
 /// The trainer's contract by hand, for tests that inspect the curriculum between calls (the
 /// reward test below runs the real trainer): plan, reset, step with shaping, end episode.
-fn inner_loop(moc: &mut MocCurriculum, agent: &mut FakeAgent, steps: usize) -> Rollout {
+fn inner_loop(moc: &mut MocCurriculum, agent: &mut dyn Agent, steps: usize) -> Rollout {
     let cd = moc.context_dim();
     let mut envs: Vec<FakeEnv> = (0..N_ENVS)
         .map(|_| FakeEnv::new(FakeEnvConfig::default()).unwrap())
@@ -351,6 +351,79 @@ fn finite_differences_agree_on_every_parameter_tensor_with_memory_and_recurrent_
             rel < 3e-2,
             "{name}[{e}]: autodiff {ad} vs finite difference {fd} (rel {rel})"
         );
+    }
+}
+
+/// Catches a float outer step that is not the autodiff one (a surrogate term dropped, `dJ/dc`
+/// of the wrong rows, a sign): with the PPO agent, whose critic and the Bellman objective have
+/// float forms, loss and gradient of every parameter tensor equal burn's autodiff through the
+/// whole objective (all four modules, a written memory, non-zero recurrent states).
+#[test]
+fn the_float_outer_step_gives_the_autodiff_gradient_of_every_parameter_tensor() {
+    for hyper_rnn in [true, false] {
+        float_outer_step_matches_autodiff(MocConfig {
+            exploration_noise: 0.0,
+            hyper_rnn,
+            ..all_modules_tiny()
+        });
+    }
+}
+
+fn float_outer_step_matches_autodiff(config: MocConfig) {
+    use moc_plugins::agents::ppo::{PpoAgent, PpoConfig};
+    let hyper_rnn = config.hyper_rnn;
+    let mut moc = moc(config);
+    let mut agent = PpoAgent::new(
+        PpoConfig {
+            n_steps: 12,
+            batch_size: 12,
+            n_epochs: 2,
+            learning_rate: 1e-2,
+            ..PpoConfig::default()
+        },
+        AgentInit {
+            obs_dim: 4,
+            action: moc_api::BoxSpace::uniform(2, -1.0, 1.0),
+            context_dim: moc.context_dim(),
+            n_envs: N_ENVS,
+            seed: 3,
+        },
+    )
+    .unwrap();
+    assert!(
+        agent.critic().unwrap().values().is_some(),
+        "PPO's critic has a float form"
+    );
+    // Two outer episodes (the agent learning in between, so its critic is not the initial
+    // one): the third batch has written memory and non-zero recurrent states.
+    for _ in 0..2 {
+        let rollout = inner_loop(&mut moc, &mut agent, 12);
+        agent.learn(&rollout).unwrap();
+        moc.after_learn(&mut agent, &rollout).unwrap();
+    }
+    let rollout = inner_loop(&mut moc, &mut agent, 12);
+    assert_eq!(
+        moc.hyper_state(0).iter().any(|v| v.abs() > 1e-3),
+        hyper_rnn,
+        "non-zero recurrent states exactly with a Hyper-RNN"
+    );
+    let idx = moc.eligible_transitions(&rollout).unwrap();
+    let float = moc.outer_gradients(&agent, &rollout, &idx, 5).unwrap();
+    let reference = moc
+        .outer_gradients_by_autodiff(&agent, &rollout, &idx, 5)
+        .unwrap();
+    let names = moc.parameter_names();
+    assert_eq!(float.len(), names.len());
+    for (t, (name, _)) in names.iter().enumerate() {
+        let (f, r) = (float[t].as_ref().unwrap(), reference[t].as_ref().unwrap());
+        let scale = r.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        assert!(scale > 0.0, "{name}: no gradient to compare");
+        for (e, (x, y)) in f.iter().zip(r).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-4 * scale + 1e-7,
+                "hyper_rnn {hyper_rnn}: {name}[{e}]: float {x} vs autodiff {y} (largest {scale})"
+            );
+        }
     }
 }
 

@@ -238,6 +238,60 @@ pub trait Critic {
 
     /// `log pi(a | s, c)` for a batch, `[B]`.
     fn log_prob(&self, obs: Tensor<2>, context: Tensor<2>, action: Tensor<2>) -> Tensor<1>;
+
+    /// The same critic on plain floats with vector-Jacobian products, if it has that form: the
+    /// outer step's fast path (no tensors, no autodiff graph). `None` (the default): the
+    /// outer step differentiates the tensor methods above.
+    fn values(&self) -> Option<&dyn CriticValues> {
+        None
+    }
+}
+
+/// `Q(s, a, c)` of a batch with the gradients of a loss in its inputs
+/// ([`CriticValues::q_value_vjp`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct QValueVjp {
+    /// `Q(s, a, c)`, one per row.
+    pub q: Vec<f32>,
+    /// `dL/da`, `[B * act_dim]`.
+    pub d_action: Vec<f32>,
+    /// `dL/dc`, `[B * context_dim]`.
+    pub d_context: Vec<f32>,
+}
+
+/// The float form of a [`Critic`]: the same functions on row-major `f32` slices (`obs`
+/// `[B * obs_dim]`, `action` `[B * act_dim]`, `context` `[B * context_dim]`), each with its
+/// vector-Jacobian product into the inputs a curriculum produces. Values and gradients agree
+/// with the tensor methods and burn's autodiff up to rounding (the agent's tests check it).
+pub trait CriticValues {
+    /// `Q(s, a, c)` of the rows, then, with `d_q = upstream(q)` (`dL/dQ` per row, which may
+    /// depend on the values), `dL/da` and `dL/dc`.
+    fn q_value_vjp(
+        &self,
+        obs: &[f32],
+        action: &[f32],
+        context: &[f32],
+        upstream: &mut dyn FnMut(&[f32]) -> Vec<f32>,
+    ) -> Result<QValueVjp>;
+
+    /// `(a', log pi(a' | s, c))` exactly as [`Critic::sample_action`] draws them from `seed`.
+    fn sample_action(
+        &self,
+        obs: &[f32],
+        context: &[f32],
+        seed: u64,
+    ) -> Result<(Vec<f32>, Vec<f32>)>;
+
+    /// `dL/dc` through the reparameterised sample of [`CriticValues::sample_action`] (same
+    /// `seed`), given `d_action = dL/da'` and `d_log_prob = dL/d log pi(a' | s, c)`.
+    fn sample_action_vjp(
+        &self,
+        obs: &[f32],
+        context: &[f32],
+        seed: u64,
+        d_action: &[f32],
+        d_log_prob: &[f32],
+    ) -> Result<Vec<f32>>;
 }
 
 /// A learning agent.

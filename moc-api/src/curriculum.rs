@@ -4,8 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{Agent, Critic, LearnStats, Rollout};
-use crate::backend::Tensor;
+use crate::agent::{Agent, Critic, CriticValues, LearnStats, Rollout};
+use crate::backend::{Tensor, to_vec};
 use crate::env::{EnvSpec, TaskSpec};
 use crate::error::{MocError, Result};
 use crate::teacher::EpisodeOutcome;
@@ -393,10 +393,101 @@ pub struct OuterBatch {
     pub seed: u64,
 }
 
+impl OuterBatch {
+    /// The batch as plain values (for [`OuterObjective::loss_values`]).
+    pub fn values(&self) -> OuterValues {
+        let [b, obs_dim] = self.obs.dims();
+        let v1 = |t: &Tensor<1>| to_vec(t.clone());
+        let v2 = |t: &Tensor<2>| to_vec(t.clone());
+        OuterValues {
+            batch: b,
+            obs_dim,
+            act_dim: self.actions.dims()[1],
+            context_dim: self.context.dims()[1],
+            obs: v2(&self.obs),
+            actions: v2(&self.actions),
+            rewards: v1(&self.rewards),
+            next_obs: v2(&self.next_obs),
+            not_done: v1(&self.not_done),
+            context: v2(&self.context),
+            shaping: v1(&self.shaping),
+            old_log_probs: v1(&self.old_log_probs),
+            advantages: self.advantages.as_ref().map(v1),
+            returns: self.returns.as_ref().map(v1),
+            gamma: self.gamma,
+            entropy_coef: self.entropy_coef,
+            seed: self.seed,
+        }
+    }
+}
+
+/// An [`OuterBatch`] as row-major `f32` values (same fields, same meaning).
+#[derive(Clone, Debug, PartialEq)]
+pub struct OuterValues {
+    /// Rows `B`.
+    pub batch: usize,
+    /// Width of `s`.
+    pub obs_dim: usize,
+    /// Width of `a`.
+    pub act_dim: usize,
+    /// Width of `c`.
+    pub context_dim: usize,
+    /// `s`, `[B * obs_dim]`.
+    pub obs: Vec<f32>,
+    /// `a`, `[B * act_dim]`.
+    pub actions: Vec<f32>,
+    /// Environment rewards `r`, `[B]`.
+    pub rewards: Vec<f32>,
+    /// `s'`, `[B * obs_dim]`.
+    pub next_obs: Vec<f32>,
+    /// `1 - terminated`, `[B]`.
+    pub not_done: Vec<f32>,
+    /// `c`, `[B * context_dim]`.
+    pub context: Vec<f32>,
+    /// `F(s, s')`, `[B]`.
+    pub shaping: Vec<f32>,
+    /// `log pi(a | s, c)` at collection time, `[B]`.
+    pub old_log_probs: Vec<f32>,
+    /// GAE advantages (as [`OuterBatch::advantages`]).
+    pub advantages: Option<Vec<f32>>,
+    /// Returns (as [`OuterBatch::returns`]).
+    pub returns: Option<Vec<f32>>,
+    /// Discount `gamma`.
+    pub gamma: f32,
+    /// The agent's entropy coefficient.
+    pub entropy_coef: f32,
+    /// Seed for the objective's action samples.
+    pub seed: u64,
+}
+
+/// An outer loss and its gradient in the batch's curriculum inputs
+/// ([`OuterObjective::loss_values`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct OuterValuesGrad {
+    /// The loss.
+    pub loss: f32,
+    /// `dL/dc`, `[B * context_dim]`.
+    pub d_context: Vec<f32>,
+    /// `dL/dF`, `[B]`.
+    pub d_shaping: Vec<f32>,
+}
+
 /// The outer objective MOC minimises over the Hyper-RNN's parameters (kind `objective`).
 pub trait OuterObjective: Send {
     /// The scalar loss (shape `[1]`), differentiable in the batch's curriculum tensors.
     fn loss(&self, batch: &OuterBatch, critic: &dyn Critic) -> Result<Tensor<1>>;
+
+    /// The float form of [`OuterObjective::loss`]: the same loss with `dL/dc` and `dL/dF`,
+    /// on a critic's float form. The outer step then needs autodiff only from `theta_h` to
+    /// `c` and `F` (the chain rule does the rest). `None` (the default): no float form.
+    fn loss_values(
+        &self,
+        batch: &OuterValues,
+        critic: &dyn CriticValues,
+    ) -> Option<Result<OuterValuesGrad>> {
+        let _ = (batch, critic);
+        None
+    }
 
     /// Whether [`OuterBatch::advantages`] and [`OuterBatch::returns`] must be filled (GAE over
     /// the rollout costs a pass; only PPO-style objectives need it). Default: no.

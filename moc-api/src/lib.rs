@@ -36,12 +36,14 @@ pub use space::BoxSpace;
 pub use teacher::{EpisodeOutcome, TaskTarget, Teacher, TeacherConfig, TeacherInit};
 
 #[cfg(feature = "tensor")]
-pub use agent::{ActOutput, Agent, AgentConfig, AgentInit, Critic, LearnStats, Rollout};
+pub use agent::{
+    ActOutput, Agent, AgentConfig, AgentInit, Critic, CriticValues, LearnStats, QValueVjp, Rollout,
+};
 #[cfg(feature = "tensor")]
 pub use curriculum::{
     BaseInput, BaseRnn, BaseRnnShape, Curriculum, CurriculumConfig, CurriculumInit,
     CurriculumModule, CurriculumModuleConfig, EpisodePlan, ModuleEffect, ObjectiveConfig,
-    OuterBatch, OuterObjective,
+    OuterBatch, OuterObjective, OuterValues, OuterValuesGrad,
 };
 
 // Re-exported so that `register_plugin!` and `#[derive(Module)]` expand in plugin crates.

@@ -708,6 +708,52 @@ impl Mlp {
     }
 }
 
+impl Mlp {
+    /// `dL/dx` of the last [`Mlp::forward`] for `d_out = dL/dh_L` (`batch x d_L`), into `d_x`
+    /// (`batch x d_0`); no parameter gradients (the critic's inputs, not its weights, are
+    /// what MOC's outer step differentiates).
+    ///
+    /// ```text
+    /// dz_{L-1} = d_out,  dz_{l-1} = (dz_l W_l^T) * act'(h_l),  dx = dz_0 W_0^T
+    /// ```
+    pub fn input_gradient(
+        &self,
+        params: &[Vec<f32>],
+        d_out: &[f32],
+        cache: &mut MlpCache,
+        d_x: &mut Vec<f32>,
+    ) {
+        let layers = self.layers();
+        let batch = cache.batch;
+        assert_eq!(
+            cache.h.len(),
+            layers + 1,
+            "mlp input gradient before forward"
+        );
+        assert_eq!(
+            d_out.len(),
+            batch * self.dims[layers],
+            "mlp input gradient: d_out shape"
+        );
+        let MlpCache { h, dz, t_w, .. } = cache;
+        dz.resize_with(layers, Vec::new);
+        t_w.resize_with(layers, Vec::new);
+        sized(&mut dz[layers - 1], d_out.len()).copy_from_slice(d_out);
+        for l in (0..layers).rev() {
+            let (d_in, d_out) = (self.dims[l], self.dims[l + 1]);
+            let wi = self.first + 2 * l;
+            transpose(&params[wi], d_in, d_out, &mut t_w[l]);
+            let (below, here) = dz.split_at_mut(l);
+            let target = if l > 0 { &mut below[l - 1] } else { &mut *d_x };
+            let d_below = sized(target, batch * d_in);
+            matmul(&here[0], &t_w[l], None, d_below, batch, d_out, d_in);
+            if l > 0 {
+                activation_backward(d_below, &h[l], self.act);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -45,7 +45,9 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use super::dense::{self, Mlp, MlpCache};
-use moc_api::agent::{ActOutput, Agent, AgentConfig, AgentInit, Critic, LearnStats, Rollout};
+use moc_api::agent::{
+    ActOutput, Agent, AgentConfig, AgentInit, Critic, CriticValues, LearnStats, QValueVjp, Rollout,
+};
 use moc_api::backend::{self, Tensor};
 use moc_api::error::{MocError, Result};
 
@@ -745,6 +747,9 @@ pub struct PpoCritic {
     layout: Layout,
     act: Activation,
     p: Vec<Tensor<2>>,
+    /// The same parameters as values, and the nets over them (the float form).
+    values: Vec<Vec<f32>>,
+    nets: Nets,
 }
 
 impl PpoCritic {
@@ -759,7 +764,43 @@ impl PpoCritic {
             layout: layout.clone(),
             act,
             p,
+            values: params.to_vec(),
+            nets: layout.nets(act),
         }
+    }
+
+    /// `[x_0, x_1, ...]` row by row: the nets' input rows from column blocks of `n` rows.
+    fn rows(parts: &[(&[f32], usize)], n: usize) -> Vec<f32> {
+        let width: usize = parts.iter().map(|(_, w)| w).sum();
+        let mut x = Vec::with_capacity(n * width);
+        for r in 0..n {
+            for (v, w) in parts {
+                x.extend_from_slice(&v[r * w..(r + 1) * w]);
+            }
+        }
+        x
+    }
+
+    /// Rows of `obs` (checked against `context`, `[n * context_dim]`).
+    fn batch_of(&self, obs: &[f32], context: &[f32]) -> Result<usize> {
+        let (od, cd) = (self.layout.obs_dim, self.layout.context_dim);
+        let n = obs.len() / od;
+        if obs.len() != n * od || context.len() != n * cd {
+            return Err(MocError::invalid(format!(
+                "ppo critic: {} observation and {} context values for observations of {od} \
+                 and contexts of {cd}",
+                obs.len(),
+                context.len()
+            )));
+        }
+        Ok(n)
+    }
+
+    /// Columns `from..from + w` of `n` rows of width `width`.
+    fn columns(x: &[f32], n: usize, width: usize, from: usize, w: usize) -> Vec<f32> {
+        (0..n)
+            .flat_map(|r| x[r * width + from..r * width + from + w].iter().copied())
+            .collect()
     }
 
     fn mean(&self, obs: Tensor<2>, context: Tensor<2>) -> Tensor<2> {
@@ -804,6 +845,119 @@ impl Critic for PpoCritic {
     fn log_prob(&self, obs: Tensor<2>, context: Tensor<2>, action: Tensor<2>) -> Tensor<1> {
         let mean = self.mean(obs, context);
         log_prob_t(mean, self.p[self.layout.log_std].clone(), action)
+    }
+
+    fn values(&self) -> Option<&dyn CriticValues> {
+        Some(self)
+    }
+}
+
+/// The float form: the hand-written nets ([`Mlp::forward`], [`Mlp::input_gradient`]) over the
+/// same parameters, the tensor form's functions exactly (the tests compare them with burn).
+impl CriticValues for PpoCritic {
+    fn q_value_vjp(
+        &self,
+        obs: &[f32],
+        action: &[f32],
+        context: &[f32],
+        upstream: &mut dyn FnMut(&[f32]) -> Vec<f32>,
+    ) -> Result<QValueVjp> {
+        let l = &self.layout;
+        let (od, cd, ad) = (l.obs_dim, l.context_dim, l.act_dim);
+        let n = self.batch_of(obs, context)?;
+        if action.len() != n * ad {
+            return Err(MocError::invalid(format!(
+                "ppo critic: {} action values for {n} rows of {ad}",
+                action.len()
+            )));
+        }
+        // Q's input is [s, c, a] (as `Critic::q_value`).
+        let x = Self::rows(&[(obs, od), (context, cd), (action, ad)], n);
+        let mut cache = MlpCache::default();
+        self.nets.q.forward(&self.values, &x, n, &mut cache);
+        let q = cache.output().to_vec();
+        let d_q = upstream(&q);
+        if d_q.len() != n {
+            return Err(MocError::invalid(format!(
+                "ppo critic: {} gradient values for {n} Q values",
+                d_q.len()
+            )));
+        }
+        let mut d_x = Vec::new();
+        self.nets
+            .q
+            .input_gradient(&self.values, &d_q, &mut cache, &mut d_x);
+        let width = od + cd + ad;
+        Ok(QValueVjp {
+            q,
+            d_action: Self::columns(&d_x, n, width, od + cd, ad),
+            d_context: Self::columns(&d_x, n, width, od, cd),
+        })
+    }
+
+    fn sample_action(
+        &self,
+        obs: &[f32],
+        context: &[f32],
+        seed: u64,
+    ) -> Result<(Vec<f32>, Vec<f32>)> {
+        let l = &self.layout;
+        let (od, cd, ad) = (l.obs_dim, l.context_dim, l.act_dim);
+        let n = self.batch_of(obs, context)?;
+        let x = Self::rows(&[(obs, od), (context, cd)], n);
+        let mut cache = MlpCache::default();
+        self.nets.pi.forward(&self.values, &x, n, &mut cache);
+        let mean = cache.output();
+        let log_std = &self.values[l.log_std];
+        // The tensor form's draw: eps row-major from ChaCha8(seed).
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let action: Vec<f32> = (0..n * ad)
+            .map(|i| {
+                let eps: f32 = rng.sample(StandardNormal);
+                mean[i] + log_std[i % ad].exp() * eps
+            })
+            .collect();
+        let log_probs = (0..n)
+            .map(|r| {
+                gaussian_log_prob(
+                    &action[r * ad..(r + 1) * ad],
+                    &mean[r * ad..(r + 1) * ad],
+                    log_std,
+                )
+            })
+            .collect();
+        Ok((action, log_probs))
+    }
+
+    fn sample_action_vjp(
+        &self,
+        obs: &[f32],
+        context: &[f32],
+        _seed: u64,
+        d_action: &[f32],
+        d_log_prob: &[f32],
+    ) -> Result<Vec<f32>> {
+        let l = &self.layout;
+        let (od, cd, ad) = (l.obs_dim, l.context_dim, l.act_dim);
+        let n = self.batch_of(obs, context)?;
+        if d_action.len() != n * ad || d_log_prob.len() != n {
+            return Err(MocError::invalid(format!(
+                "ppo critic: {} action and {} log-prob gradient values for {n} rows",
+                d_action.len(),
+                d_log_prob.len()
+            )));
+        }
+        // a' = mu(s, c) + sigma eps: da'/dmu = I. log pi(a') = sum -eps^2/2 - log sigma - ..
+        // with eps fixed by the seed does not depend on mu (sigma is state-independent), so
+        // d_log_prob adds nothing to dL/dc.
+        let x = Self::rows(&[(obs, od), (context, cd)], n);
+        let mut cache = MlpCache::default();
+        self.nets.pi.forward(&self.values, &x, n, &mut cache);
+        let mut d_x = Vec::new();
+        self.nets
+            .pi
+            .input_gradient(&self.values, d_action, &mut cache, &mut d_x);
+        Ok(Self::columns(&d_x, n, od + cd, od, cd))
     }
 }
 
@@ -1177,6 +1331,26 @@ impl Agent for PpoAgent {
     }
 }
 
+/// A critic with every parameter drawn in `+-0.5` (no zero biases, no 0.01 policy head), so
+/// that its input gradients are not near zero: for tests of the float form.
+#[cfg(test)]
+pub(crate) fn random_critic(
+    obs_dim: usize,
+    context_dim: usize,
+    act_dim: usize,
+    act: Activation,
+    seed: u64,
+) -> PpoCritic {
+    let layout = Layout::new(obs_dim, context_dim, act_dim, &[16, 16]);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let params: Vec<Vec<f32>> = layout
+        .sizes()
+        .iter()
+        .map(|&n| (0..n).map(|_| rng.random_range(-0.5..0.5)).collect())
+        .collect();
+    PpoCritic::new(&layout, act, &params)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1342,6 +1516,96 @@ mod tests {
         let g = backend::to_vec(ctx.grad(&grads).expect("context gradient"));
         assert!(g.iter().any(|x| x.abs() > 1e-6), "{g:?}");
         assert!(g.iter().all(|x| x.is_finite()));
+    }
+
+    /// Catches a float critic that is not the tensor critic: a wrong input order, a missing
+    /// activation derivative, a gradient into the wrong columns, another action draw. Values
+    /// and vector-Jacobian products are compared with the tensor form and burn's autodiff.
+    #[test]
+    fn the_float_critic_is_the_tensor_critic_with_autodiff_gradients() {
+        let (od, cd, ad, n) = (3, 2, 2, 5);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut draw =
+            |k: usize| -> Vec<f32> { (0..k).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let (obs, ctx, act, w_q, w_a) = (
+            draw(n * od),
+            draw(n * cd),
+            draw(n * ad),
+            draw(n),
+            draw(n * ad),
+        );
+        for activation in [Activation::Relu, Activation::Tanh] {
+            // fast_tanh (the float nets) vs burn's tanh: equal to ~1e-7 per unit.
+            let tol = 2e-5;
+            let critic = random_critic(od, cd, ad, activation, 9);
+            let float = Critic::values(&critic).expect("a float form");
+            let dev = backend::device();
+            let o = backend::tensor2(obs.clone(), n, od, &dev);
+            let c = backend::tensor2(ctx.clone(), n, cd, &dev).require_grad();
+            let a = backend::tensor2(act.clone(), n, ad, &dev).require_grad();
+            let close = |x: &[f32], y: &[f32], what: &str| {
+                assert_eq!(x.len(), y.len(), "{what}");
+                for (i, (u, v)) in x.iter().zip(y).enumerate() {
+                    assert!(
+                        (u - v).abs() <= tol * (1.0 + v.abs()),
+                        "{activation:?} {what}[{i}]: {u} vs {v}"
+                    );
+                }
+            };
+            // Q and its VJP for L = sum_i w_i Q_i.
+            let q_t = Critic::q_value(&critic, o.clone(), a.clone(), c.clone());
+            let grads = (q_t.clone() * backend::tensor1(w_q.clone(), &dev))
+                .sum()
+                .backward();
+            let vjp = float
+                .q_value_vjp(&obs, &act, &ctx, &mut |q: &[f32]| {
+                    assert_eq!(q.len(), n);
+                    w_q.clone()
+                })
+                .unwrap();
+            close(&vjp.q, &backend::to_vec(q_t), "q");
+            close(
+                &vjp.d_action,
+                &backend::to_vec(a.grad(&grads).unwrap()),
+                "dQ/da",
+            );
+            close(
+                &vjp.d_context,
+                &backend::to_vec(c.grad(&grads).unwrap()),
+                "dQ/dc",
+            );
+            // The reparameterised sample and its VJP for L = sum w_a a' + sum log pi'.
+            let c = backend::tensor2(ctx.clone(), n, cd, &dev).require_grad();
+            let (a_t, lp_t) = Critic::sample_action(&critic, o.clone(), c.clone(), 17);
+            let (a_f, lp_f) = float.sample_action(&obs, &ctx, 17).unwrap();
+            close(&a_f, &backend::to_vec(a_t.clone()), "a'");
+            close(&lp_f, &backend::to_vec(lp_t.clone()), "log pi(a')");
+            let loss = (a_t * backend::tensor2(w_a.clone(), n, ad, &dev)).sum() + lp_t.sum();
+            let grads = loss.backward();
+            let d_c = float
+                .sample_action_vjp(&obs, &ctx, 17, &w_a, &vec![1.0; n])
+                .unwrap();
+            let d_c_t = backend::to_vec(c.grad(&grads).unwrap());
+            assert!(
+                d_c_t.iter().any(|g| g.abs() > 1e-3),
+                "a gradient worth comparing"
+            );
+            close(&d_c, &d_c_t, "da'/dc");
+        }
+        // Wrong sizes are errors, not panics or silent truncation.
+        let critic = random_critic(od, cd, ad, Activation::Relu, 9);
+        let float = Critic::values(&critic).unwrap();
+        assert!(float.sample_action(&obs[1..], &ctx, 1).is_err());
+        assert!(
+            float
+                .q_value_vjp(&obs, &act[1..], &ctx, &mut |_| vec![0.0; n])
+                .is_err()
+        );
+        assert!(
+            float
+                .q_value_vjp(&obs, &act, &ctx, &mut |_| vec![0.0; n - 1])
+                .is_err()
+        );
     }
 
     fn fixed_rollout(agent: &mut PpoAgent, n_steps: usize) -> Rollout {

@@ -3,7 +3,10 @@
 //! the context `c = (c_goal, c_init, c_abs, ...)` fed to the critic and the shaping `F`.
 
 use moc_api::backend::Tensor;
-use moc_api::{Critic, ObjectiveConfig, OuterBatch, OuterObjective, Result};
+use moc_api::{
+    Critic, CriticValues, ObjectiveConfig, OuterBatch, OuterObjective, OuterValues,
+    OuterValuesGrad, Result,
+};
 use serde::{Deserialize, Serialize};
 
 /// The paper's objective (Eq. 3):
@@ -47,6 +50,71 @@ impl OuterObjective for Bellman {
         let y = b.rewards.clone() + b.shaping.clone() + soft_next * b.not_done.clone() * b.gamma;
         let td = q - y;
         Ok((td.clone() * td).mean())
+    }
+
+    /// The same loss by hand, with its gradient in `c` and `F`:
+    /// ```text
+    /// td_i = Q(s_i, a_i, c_i) - y_i,  L = mean td^2,  g_i = 2 td_i / B
+    /// dL/dQ_i = g_i,  dL/dQ'_i = -g_i gamma (1 - d_i),  dL/dF_i = -g_i,
+    /// dL/dlog pi'_i = g_i gamma (1 - d_i) alpha
+    /// dL/dc_i = dQ_i/dc g_i + dQ'_i/dc dL/dQ'_i + (da'_i/dc)^T dL/da'_i (+ through log pi')
+    /// ```
+    fn loss_values(
+        &self,
+        b: &OuterValues,
+        critic: &dyn CriticValues,
+    ) -> Option<Result<OuterValuesGrad>> {
+        Some(self.loss_values_of(b, critic))
+    }
+}
+
+impl Bellman {
+    fn loss_values_of(
+        &self,
+        b: &OuterValues,
+        critic: &dyn CriticValues,
+    ) -> Result<OuterValuesGrad> {
+        let alpha = self.alpha.unwrap_or(b.entropy_coef);
+        let (n, ad, cd) = (b.batch, b.act_dim, b.context_dim);
+        let (a_next, logp_next) = critic.sample_action(&b.next_obs, &b.context, b.seed)?;
+        let cat = |x: &[f32], y: &[f32]| [x, y].concat();
+        let (mut loss, mut g) = (0.0f64, vec![0.0f32; n]);
+        let both = critic.q_value_vjp(
+            &cat(&b.obs, &b.next_obs),
+            &cat(&b.actions, &a_next),
+            &cat(&b.context, &b.context),
+            &mut |q: &[f32]| {
+                let mut d_q = vec![0.0f32; 2 * n];
+                for i in 0..n {
+                    let soft_next = q[n + i] - alpha * logp_next[i];
+                    let y = b.rewards[i] + b.shaping[i] + b.gamma * b.not_done[i] * soft_next;
+                    let td = q[i] - y;
+                    loss += (td as f64) * (td as f64);
+                    g[i] = 2.0 * td / n as f32;
+                    d_q[i] = g[i];
+                    d_q[n + i] = -g[i] * b.gamma * b.not_done[i];
+                }
+                d_q
+            },
+        )?;
+        let d_logp: Vec<f32> = (0..n)
+            .map(|i| g[i] * b.gamma * b.not_done[i] * alpha)
+            .collect();
+        let through_sample = critic.sample_action_vjp(
+            &b.next_obs,
+            &b.context,
+            b.seed,
+            &both.d_action[n * ad..],
+            &d_logp,
+        )?;
+        let d_context = (0..n * cd)
+            .map(|j| both.d_context[j] + both.d_context[n * cd + j] + through_sample[j])
+            .collect();
+        Ok(OuterValuesGrad {
+            loss: (loss / n as f64) as f32,
+            d_context,
+            d_shaping: g.iter().map(|g| -g).collect(),
+        })
     }
 }
 
@@ -137,3 +205,81 @@ moc_api::register_plugin!(
     PpoLossConfig,
     "the public code's outer objective: PPO loss with the curricula fed to the policy and value"
 );
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agents::dense::Activation;
+    use crate::agents::ppo::random_critic;
+    use moc_api::backend::{device, tensor1, tensor2, to_vec};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Catches a float Bellman loss that is not the tensor one: a wrong sign of `F` or of the
+    /// target's `Q'`, a dropped `1 - d`, `alpha` on the wrong side, a missing path of `c`
+    /// through `a'`. Loss, `dL/dc` and `dL/dF` against burn's autodiff of `Bellman::loss`, with
+    /// terminations and a non-zero entropy weight.
+    #[test]
+    fn the_float_bellman_loss_and_gradients_are_the_autodiffs() {
+        let (od, cd, ad, n) = (3, 4, 2, 7);
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut draw =
+            |k: usize| -> Vec<f32> { (0..k).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let critic = random_critic(od, cd, ad, Activation::Relu, 5);
+        let (obs, next_obs, actions, context) =
+            (draw(n * od), draw(n * od), draw(n * ad), draw(n * cd));
+        let (rewards, shaping) = (draw(n), draw(n));
+        let not_done: Vec<f32> = (0..n).map(|i| if i % 3 == 2 { 0.0 } else { 1.0 }).collect();
+        for alpha in [None, Some(0.3)] {
+            let objective = Bellman { alpha };
+            let dev = device();
+            let c = tensor2(context.clone(), n, cd, &dev).require_grad();
+            let f = tensor1(shaping.clone(), &dev).require_grad();
+            let batch = OuterBatch {
+                obs: tensor2(obs.clone(), n, od, &dev),
+                actions: tensor2(actions.clone(), n, ad, &dev),
+                rewards: tensor1(rewards.clone(), &dev),
+                next_obs: tensor2(next_obs.clone(), n, od, &dev),
+                not_done: tensor1(not_done.clone(), &dev),
+                context: c.clone(),
+                shaping: f.clone(),
+                old_log_probs: tensor1(vec![0.0; n], &dev),
+                advantages: None,
+                returns: None,
+                gamma: 0.9,
+                entropy_coef: 0.05,
+                seed: 21,
+            };
+            let loss = objective.loss(&batch, &critic).unwrap();
+            let value = to_vec(loss.clone())[0];
+            let grads = loss.backward();
+            let (d_c, d_f) = (
+                to_vec(c.grad(&grads).unwrap()),
+                to_vec(f.grad(&grads).unwrap()),
+            );
+            let float = objective
+                .loss_values(&batch.values(), Critic::values(&critic).unwrap())
+                .expect("a float form")
+                .unwrap();
+            let close = |x: f32, y: f32, what: &str| {
+                assert!(
+                    (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                    "alpha {alpha:?}: {what}: float {x} vs autodiff {y}"
+                );
+            };
+            close(float.loss, value, "loss");
+            assert_eq!(float.d_context.len(), n * cd);
+            assert_eq!(float.d_shaping.len(), n);
+            for (i, (x, y)) in float.d_context.iter().zip(&d_c).enumerate() {
+                close(*x, *y, &format!("dL/dc[{i}]"));
+            }
+            for (i, (x, y)) in float.d_shaping.iter().zip(&d_f).enumerate() {
+                close(*x, *y, &format!("dL/dF[{i}]"));
+            }
+            assert!(
+                d_c.iter().any(|g| g.abs() > 1e-3),
+                "a gradient worth comparing"
+            );
+        }
+    }
+}

@@ -17,7 +17,7 @@
 
 use std::collections::BTreeMap;
 
-use moc_api::backend::{Device, Tensor, device, inference_device};
+use moc_api::backend::{Device, device, inference_device};
 use moc_api::registry::{PluginKind, typed_config};
 use moc_api::{
     BoxSpace, Curriculum, CurriculumInit, EnvSpec, EpisodeOutcome, EpisodePlan, MocError,
@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::MocConfig;
 use super::exact::f32_bits;
-use super::generation::{CopyState, Curricula, GenInput, generate};
+use super::generation::{CopyState, Curricula, GenInput, ThetaSource, generate};
 use super::hyper::{Generator, HyperSizes};
 use super::layout::{Layout, Part};
 use super::memory::initial_memory;
@@ -85,8 +85,6 @@ pub struct MocCurriculum {
     /// call that can.
     pub(super) fault: Option<MocError>,
     pub(super) device: Device,
-    /// Inference tensors of `params` (rebuilt after every change).
-    pub(super) plain_params: Option<Vec<Tensor<2>>>,
     /// `(s, phi(s))` of each copy's last shaping call: `phi(s')` of one step is `phi(s)` of
     /// the next.
     pub(super) phi_cache: Vec<Option<(Vec<f32>, f32)>>,
@@ -184,7 +182,6 @@ impl MocCurriculum {
             rng,
             fault: None,
             device,
-            plain_params: None,
             phi_cache: vec![None; init.n_envs],
             scratch: vec![],
         };
@@ -219,12 +216,19 @@ impl MocCurriculum {
             state: self.copies[e].state.clone(),
             target: self.layout.encode_target(&self.env, target)?,
         };
-        if self.plain_params.is_none() {
-            self.plain_params = Some(self.params.tensors(&inference_device(), false));
-        }
-        let p = self.plain_params.as_ref().expect("built above");
+        let source = ThetaSource::Values {
+            params: &self.params,
+            track: false,
+        };
         let dev = inference_device();
-        let generated = generate(&self.layout, &self.generator, &self.env, p, &[&input], &dev)?;
+        let generated = generate(
+            &self.layout,
+            &self.generator,
+            &self.env,
+            source,
+            &[&input],
+            &dev,
+        )?;
         let tag = self.next_tag;
         self.next_tag += 1;
         let (mut curricula, next) = generated.values(&self.layout, &input, 0, tag);

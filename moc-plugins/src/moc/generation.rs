@@ -20,9 +20,10 @@ use moc_api::{EnvSpec, MocError, ModuleEffect, Result};
 use serde::{Deserialize, Serialize};
 
 use super::exact::{f32_bits, f32_bits_nested};
-use super::hyper::{Generator, HyperState};
+use super::hyper::{Generator, GeneratorTape};
 use super::layout::{Layout, Part};
 use super::memory;
+use super::params::Params;
 
 /// What one env copy carries from outer episode to outer episode (detached values).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -57,6 +58,22 @@ pub struct GenInput {
     pub target: Vec<f32>,
 }
 
+/// Where a generation's `theta_b` comes from.
+#[derive(Clone, Copy)]
+pub enum ThetaSource<'a> {
+    /// The float generator ([`Generator::thetas_values`]) on these parameters; with `track`
+    /// each `theta_b^k` is an autodiff leaf, whose gradient [`Generator::backward_values`]
+    /// carries on to `theta_h` by hand.
+    Values {
+        /// The generator's parameters.
+        params: &'a Params,
+        /// Make `theta_b` autodiff leaves.
+        track: bool,
+    },
+    /// burn through [`Generator::thetas`] on these parameter tensors (the autodiff reference).
+    Tensors(&'a [Tensor<2>]),
+}
+
 /// The curricula of `G` generations, as tensors of the device they were computed on.
 pub struct Generated {
     /// Agent context `c`, `[G, context_dim]`.
@@ -65,7 +82,10 @@ pub struct Generated {
     pub thetas: Vec<Tensor<2>>,
     /// Attention `alpha` of the memory write, `[G, K]`.
     pub attention: Option<Tensor<2>>,
-    next_hyper: Option<HyperState>,
+    /// The float generator's tape (with [`ThetaSource::Values`]).
+    pub tape: Option<GeneratorTape>,
+    /// Next Hyper-RNN state rows `[h^, c^, h, c]`, module-major (empty without one).
+    next_hyper: Vec<f32>,
     next_base_h: Vec<Tensor<2>>,
     next_memory: Option<(Tensor<3>, Tensor<2>)>,
 }
@@ -86,12 +106,12 @@ pub struct Curricula {
     pub attention: Vec<f32>,
 }
 
-/// Runs one generation for `inputs` (one per copy) with parameter tensors `p`.
+/// Runs one generation for `inputs` (one per copy), `theta_b` from `source`.
 pub fn generate(
     layout: &Layout,
     generator: &Generator,
     env: &EnvSpec,
-    p: &[Tensor<2>],
+    source: ThetaSource,
     inputs: &[&GenInput],
     device: &Device,
 ) -> Result<Generated> {
@@ -110,9 +130,30 @@ pub fn generate(
             state_rows.extend_from_slice(&input.state.hyper[k * w..(k + 1) * w]);
         }
     }
-    let i_rows = tensor2(rows, n_mod * g, layout.input_dim(), device);
-    let state = generator.state_from_rows(state_rows, n_mod * g, device);
-    let (thetas, next_hyper) = generator.thetas(p, i_rows, state, g);
+    let (thetas, next_hyper, tape) = match source {
+        ThetaSource::Values { params, track } => {
+            let (values, next, tape) = generator.thetas_values(params, &rows, &state_rows, g);
+            let thetas = values
+                .into_iter()
+                .map(|v| {
+                    let n = v.len() / g;
+                    let t = tensor2(v, g, n, device);
+                    if track { t.require_grad() } else { t }
+                })
+                .collect();
+            (thetas, next, Some(tape))
+        }
+        ThetaSource::Tensors(p) => {
+            let i_rows = tensor2(rows, n_mod * g, layout.input_dim(), device);
+            let state = generator.state_from_rows(state_rows, n_mod * g, device);
+            let (thetas, next) = generator.thetas(p, i_rows, state, g);
+            (
+                thetas,
+                next.map(Generator::state_to_rows).unwrap_or_default(),
+                None,
+            )
+        }
+    };
 
     let x = tensor2(
         inputs
@@ -206,6 +247,7 @@ pub fn generate(
         context,
         thetas,
         attention,
+        tape,
         next_hyper,
         next_base_h,
         next_memory,
@@ -235,17 +277,12 @@ impl Generated {
             attention: self.attention.as_ref().map(row).unwrap_or_default(),
         };
         let g = self.context.dims()[0];
-        let hyper = match &self.next_hyper {
-            // Module-major rows: module k's row for generation j is k * g + j.
-            Some(s) => {
-                let flat = Generator::state_to_rows(s.clone());
-                let w = flat.len() / (layout.n_modules() * g);
-                (0..layout.n_modules())
-                    .flat_map(|k| flat[(k * g + j) * w..(k * g + j + 1) * w].to_vec())
-                    .collect()
-            }
-            None => vec![],
-        };
+        // Module-major rows: module k's row for generation j is k * g + j.
+        let flat = &self.next_hyper;
+        let w = flat.len() / (layout.n_modules() * g);
+        let hyper = (0..layout.n_modules())
+            .flat_map(|k| flat[(k * g + j) * w..(k * g + j + 1) * w].to_vec())
+            .collect();
         let (memory, add_prev) = match &self.next_memory {
             Some((m, a)) => {
                 let [_, k, w] = m.dims();

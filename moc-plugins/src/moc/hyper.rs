@@ -16,6 +16,9 @@
 //! The parameters live in [`Params`]; [`Generator::thetas`] runs on tensors of them, on the
 //! autodiff device for the outer step or the plain one for the rollout's generations.
 
+mod float;
+
+pub use float::GeneratorTape;
 use moc_api::backend::Tensor;
 use moc_api::burn::tensor::activation::sigmoid;
 use rand::Rng;

@@ -37,7 +37,7 @@ struct Grouped {
     /// Rows of each group.
     ranges: Vec<std::ops::Range<usize>>,
 }
-use super::generation::generate;
+use super::generation::{Generated, ThetaSource, generate};
 use super::params::gradients;
 
 impl MocCurriculum {
@@ -124,24 +124,28 @@ impl MocCurriculum {
         })
     }
 
-    /// The outer loss on transitions `indices` of `rollout` with parameter tensors `p`.
-    fn loss_with(
+    /// The outer batch of transitions `indices` of `rollout`, its curricula regenerated with
+    /// `theta_b` from `source`, and that generation.
+    fn outer_batch(
         &self,
-        p: &[Tensor<2>],
-        agent: &dyn Agent,
+        source: ThetaSource,
         rollout: &Rollout,
         indices: &[usize],
         seed: u64,
-    ) -> Result<Tensor<1>> {
-        let critic = agent.critic().ok_or_else(|| {
-            MocError::invalid("moc needs an agent with a critic (Agent::critic returned None)")
-        })?;
+    ) -> Result<(OuterBatch, Generated)> {
         let grouped = self.group(rollout, indices)?;
         let (indices, order) = (&grouped.rows[..], &grouped.tags);
         let gen_of_row: Vec<i64> = grouped.gen_of_row.iter().map(|&j| j as i64).collect();
         let inputs: Vec<_> = order.iter().map(|t| &self.records[t].input).collect();
         let dev = &self.device;
-        let g = generate(&self.layout, &self.generator, &self.env, p, &inputs, dev)?;
+        let g = generate(
+            &self.layout,
+            &self.generator,
+            &self.env,
+            source,
+            &inputs,
+            dev,
+        )?;
 
         let (od, ad, cd) = (rollout.obs_dim, rollout.act_dim, rollout.context_dim);
         let b = indices.len();
@@ -219,7 +223,88 @@ impl MocCurriculum {
             entropy_coef: self.entropy_coef,
             seed,
         };
-        self.objective.loss(&batch, critic)
+        Ok((batch, g))
+    }
+
+    /// The outer loss `J` on transitions `indices` (curricula from `source`), a scalar
+    /// tensor whose gradient is `dJ/dtheta` of whatever `source` tracks, and the generation.
+    ///
+    /// With float forms of the objective and the critic ([`OuterObjective::loss_values`],
+    /// [`moc_api::Critic::values`]) and `float_objective`, `J`, `dJ/dc` and `dJ/dF` come
+    /// without tensors and the tensor is the surrogate `sum(c * dJ/dc) + sum(F * dJ/dF)`
+    /// (`dJ/dc`, `dJ/dF` constants): by the chain rule its gradient is `dJ/dtheta`, and
+    /// autodiff only runs from the source to `c` and `F`. Otherwise the tensor is `J`.
+    fn loss_and_gradient_source(
+        &self,
+        source: ThetaSource,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+        float_objective: bool,
+    ) -> Result<(f32, Tensor<1>, Generated)> {
+        let critic = agent.critic().ok_or_else(|| {
+            MocError::invalid("moc needs an agent with a critic (Agent::critic returned None)")
+        })?;
+        let (batch, generated) = self.outer_batch(source, rollout, indices, seed)?;
+        let float = critic.values().filter(|_| float_objective);
+        if let Some(values) = float
+            && let Some(result) = self.objective.loss_values(&batch.values(), values)
+        {
+            let g = result?;
+            let [b, cd] = batch.context.dims();
+            if g.d_context.len() != b * cd || g.d_shaping.len() != b {
+                return Err(MocError::invalid(format!(
+                    "moc.objective: float gradients of {} context and {} shaping values for {b} \
+                     transitions with contexts of {cd}",
+                    g.d_context.len(),
+                    g.d_shaping.len()
+                )));
+            }
+            let dev = &self.device;
+            let mut surrogate = (batch.shaping * tensor1(g.d_shaping, dev)).sum();
+            if cd > 0 {
+                surrogate = surrogate + (batch.context * tensor2(g.d_context, b, cd, dev)).sum();
+            }
+            return Ok((g.loss, surrogate, generated));
+        }
+        let loss = self.objective.loss(&batch, critic)?;
+        Ok((to_vec(loss.clone())[0], loss, generated))
+    }
+
+    /// `J` and `dJ/dtheta_h` per parameter tensor: autodiff from the float generator's
+    /// `theta_b` leaves to `J` (or its surrogate), then the generator's hand-written backward
+    /// ([`super::hyper::Generator::backward_values`]).
+    fn loss_and_gradients(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<(f32, Vec<Vec<f32>>)> {
+        let source = ThetaSource::Values {
+            params: &self.params,
+            track: true,
+        };
+        let (value, tensor, generated) =
+            self.loss_and_gradient_source(source, agent, rollout, indices, seed, true)?;
+        let grads = tensor.backward();
+        let d_thetas: Vec<Vec<f32>> = generated
+            .thetas
+            .iter()
+            .map(|t| match t.grad(&grads) {
+                Some(d) => to_vec(d),
+                None => vec![0.0; t.dims().iter().product()],
+            })
+            .collect();
+        let tape = generated
+            .tape
+            .as_ref()
+            .expect("a float generation has a tape");
+        let d_theta_h = self
+            .generator
+            .backward_values(&self.params, tape, &d_thetas);
+        Ok((value, d_theta_h))
     }
 
     /// `F(s, s')` of the rows (grouped by generation: rows `ranges[j]` ran under generation
@@ -291,12 +376,17 @@ impl MocCurriculum {
         seed: u64,
     ) -> Result<f32> {
         self.check_rollout(rollout)?;
-        let p = self.params.tensors(&self.device, false);
-        Ok(to_vec(self.loss_with(&p, agent, rollout, indices, seed)?)[0])
+        let source = ThetaSource::Values {
+            params: &self.params,
+            track: false,
+        };
+        Ok(self
+            .loss_and_gradient_source(source, agent, rollout, indices, seed, true)?
+            .0)
     }
 
     /// The gradient of the outer loss for every parameter tensor, in the order of
-    /// [`MocCurriculum::parameters`] (`None` where no gradient arrived).
+    /// [`MocCurriculum::parameters`].
     pub fn outer_gradients(
         &self,
         agent: &dyn Agent,
@@ -305,8 +395,30 @@ impl MocCurriculum {
         seed: u64,
     ) -> Result<Vec<Option<Vec<f32>>>> {
         self.check_rollout(rollout)?;
+        let (_, grads) = self.loss_and_gradients(agent, rollout, indices, seed)?;
+        Ok(grads.into_iter().map(Some).collect())
+    }
+
+    /// [`MocCurriculum::outer_gradients`] by burn's autodiff all the way, through the
+    /// tensor Hyper-RNN and the tensor objective (`None` where no gradient arrived): the
+    /// reference the float generator and the float objective are tested against.
+    pub fn outer_gradients_by_autodiff(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<Vec<Option<Vec<f32>>>> {
+        self.check_rollout(rollout)?;
         let p = self.params.tensors(&self.device, true);
-        let loss = self.loss_with(&p, agent, rollout, indices, seed)?;
+        let (_, loss, _) = self.loss_and_gradient_source(
+            ThetaSource::Tensors(&p),
+            agent,
+            rollout,
+            indices,
+            seed,
+            false,
+        )?;
         Ok(gradients(&p, &loss.backward()))
     }
 
@@ -319,16 +431,13 @@ impl MocCurriculum {
         seed: u64,
     ) -> Result<f32> {
         self.check_rollout(rollout)?;
-        let p = self.params.tensors(&self.device, true);
-        let loss = self.loss_with(&p, agent, rollout, indices, seed)?;
-        let value = to_vec(loss.clone())[0];
+        let (value, grads) = self.loss_and_gradients(agent, rollout, indices, seed)?;
         if !value.is_finite() {
             return Err(MocError::Numeric(format!("moc outer loss is {value}")));
         }
-        let grads = gradients(&p, &loss.backward());
+        let grads: Vec<Option<Vec<f32>>> = grads.into_iter().map(Some).collect();
         self.adam
             .step(&mut self.params, &grads, self.config.outer_lr as f32);
-        self.plain_params = None;
         Ok(value)
     }
 
@@ -337,14 +446,24 @@ impl MocCurriculum {
     pub fn recomputed_shaping(&self, rollout: &Rollout, indices: &[usize]) -> Result<Vec<f32>> {
         self.check_rollout(rollout)?;
         let grouped = self.group(rollout, indices)?;
-        let p = self.params.tensors(&self.device, false);
+        let source = ThetaSource::Values {
+            params: &self.params,
+            track: false,
+        };
         let inputs: Vec<_> = grouped
             .tags
             .iter()
             .map(|t| &self.records[t].input)
             .collect();
         let dev = &self.device;
-        let g = generate(&self.layout, &self.generator, &self.env, &p, &inputs, dev)?;
+        let g = generate(
+            &self.layout,
+            &self.generator,
+            &self.env,
+            source,
+            &inputs,
+            dev,
+        )?;
         let od = rollout.obs_dim;
         let rows = &grouped.rows;
         let b = rows.len();

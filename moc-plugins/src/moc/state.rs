@@ -103,7 +103,6 @@ impl MocCurriculum {
         self.records = ck.records;
         self.next_tag = ck.next_tag;
         self.rng = ck.rng;
-        self.plain_params = None;
         self.phi_cache = vec![None; self.copies.len()];
         Ok(())
     }
@@ -126,7 +125,6 @@ impl MocCurriculum {
             serde_json::from_str(&text).map_err(|e| MocError::invalid(e.to_string()))?;
         self.params.set_values(file.parameters)?;
         self.adam = Adam::new(&self.params);
-        self.plain_params = None;
         for (e, copy) in self.copies.iter_mut().enumerate() {
             let want = copy.state.memory.len();
             let src = file
@@ -160,7 +158,6 @@ impl MocCurriculum {
     /// checks).
     pub fn perturb(&mut self, tensor: usize, element: usize, delta: f32) {
         self.params.values[tensor][element] += delta;
-        self.plain_params = None;
     }
 
     /// Adam's step count and first moments (for tests of the checkpoint).
