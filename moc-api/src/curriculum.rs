@@ -135,22 +135,19 @@ impl BaseRnn {
         let l = self.layout();
         let (w_x, w_h, b) = (&theta[l.w_x], &theta[l.w_h], &theta[l.b]);
         let (w_o, b_o) = (&theta[l.w_o], &theta[l.b_o]);
-        for j in 0..hd {
-            let mut pre = b[j];
-            for (k, xk) in x.iter().enumerate() {
-                pre += xk * w_x[k * hd + j];
-            }
-            for (k, hk) in h.iter().enumerate() {
-                pre += hk * w_h[k * hd + j];
-            }
-            h_next[j] = pre.tanh();
+        // Row by row over the weights (contiguous, vectorisable across `j`); each `h'_j` is
+        // still `b_j + x_0 W_x[0][j] + x_1 W_x[1][j] + ...` in this order.
+        h_next.copy_from_slice(b);
+        for (xk, row) in x.iter().zip(w_x.chunks_exact(hd)) {
+            h_next.iter_mut().zip(row).for_each(|(p, w)| *p += xk * w);
         }
-        for (c, yc) in y.iter_mut().enumerate() {
-            let mut acc = b_o[c];
-            for (j, hj) in h_next.iter().enumerate() {
-                acc += hj * w_o[j * o + c];
-            }
-            *yc = acc;
+        for (hk, row) in h.iter().zip(w_h.chunks_exact(hd)) {
+            h_next.iter_mut().zip(row).for_each(|(p, w)| *p += hk * w);
+        }
+        h_next.iter_mut().for_each(|p| *p = p.tanh());
+        y.copy_from_slice(b_o);
+        for (hj, row) in h_next.iter().zip(w_o.chunks_exact(o)) {
+            y.iter_mut().zip(row).for_each(|(acc, w)| *acc += hj * w);
         }
     }
 }

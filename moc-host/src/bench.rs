@@ -522,8 +522,11 @@ pub fn overhead_agent() -> serde_json::Value {
 
 /// `moc bench moc-overhead --env E --steps N --repeats R` (`--repeats` is `--pairs`): wall time of MOC (all four
 /// modules, Bellman objective) over plain PPO on the same env, agent, budget and seed, as `R`
-/// alternating pairs (PPO, MOC, PPO, MOC, ...) in one process, so a change of machine load
-/// hits both sides; prints every pair and min / median / max of the ratios. Goal: <= 1.10.
+/// alternating rounds (PPO, MOC, PPO + zero context, PPO, ...) in one process, so a change of
+/// machine load hits every side; prints every round and min / median / max of the ratios.
+/// Goal: <= 1.10. The third arm (`zero-context` of MOC's context width) is the same agent
+/// with MOC's wider input and none of MOC's work: its ratio to PPO is what the wider input
+/// alone costs, MOC's to it what MOC's machinery costs.
 fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<()> {
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
@@ -545,8 +548,16 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
             .and_then(|l| l.split_whitespace().next().map(str::to_string))
             .unwrap_or_else(|| "unknown".into())
     };
+    let moc_spec = bench_spec(
+        env,
+        overhead_agent(),
+        Some(serde_json::json!({ "type": "moc" })),
+        steps,
+    );
+    let width = moc_context_width(&moc_spec)?;
     let load_before = load();
     let (mut ppo, mut moc, mut ratios, mut cpu_ratios) = (vec![], vec![], vec![], vec![]);
+    let (mut width_ratios, mut machinery_ratios) = (vec![], vec![]);
     let mut env_steps = 0;
     for pair in 0..repeats {
         let c0 = thread_cpu_seconds();
@@ -554,7 +565,12 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
         let c1 = thread_cpu_seconds();
         let m = run(Some(serde_json::json!({ "type": "moc" })))?;
         let c2 = thread_cpu_seconds();
+        let z = run(Some(
+            serde_json::json!({ "type": "zero-context", "width": width }),
+        ))?;
         env_steps = p.env_steps;
+        width_ratios.push(z.wall_seconds / p.wall_seconds);
+        machinery_ratios.push(m.wall_seconds / z.wall_seconds);
         let ratio = m.wall_seconds / p.wall_seconds;
         let cpu = match (c0, c1, c2) {
             (Some(a), Some(b), Some(c)) if b > a => {
@@ -569,10 +585,12 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
             _ => String::new(),
         };
         println!(
-            "pair {}: PPO {:.2} s, MOC {:.2} s, MOC / PPO = {ratio:.3}{cpu}",
+            "round {}: PPO {:.2} s, MOC {:.2} s, MOC / PPO = {ratio:.3}{cpu}; \
+             PPO + {width} zero context values {:.2} s",
             pair + 1,
             p.wall_seconds,
-            m.wall_seconds
+            m.wall_seconds,
+            z.wall_seconds
         );
         ppo.push(p.wall_seconds);
         moc.push(m.wall_seconds);
@@ -589,6 +607,7 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
         (s[0], median, s[s.len() - 1])
     };
     let (r, p, m) = (stats(&ratios), stats(&ppo), stats(&moc));
+    let (w, mz) = (stats(&width_ratios), stats(&machinery_ratios));
     let cpu = (!cpu_ratios.is_empty()).then(|| stats(&cpu_ratios));
     if let Some(c) = cpu {
         println!(
@@ -597,7 +616,7 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
         );
     }
     println!(
-        "{env}, {env_steps} env steps, {repeats} alternating pairs, load {load_before} -> {}: \
+        "{env}, {env_steps} env steps, {repeats} alternating rounds, load {load_before} -> {}: \
          MOC / PPO min {:.3} median {:.3} max {:.3} (goal <= 1.10); PPO median {:.2} s, MOC median {:.2} s",
         load(),
         r.0,
@@ -605,6 +624,11 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
         r.2,
         p.1,
         m.1
+    );
+    println!(
+        "of which the agent's wider input ({width} context values, zero-context / PPO): min {:.3} \
+         median {:.3} max {:.3}; MOC's machinery (MOC / zero-context): min {:.3} median {:.3} max {:.3}",
+        w.0, w.1, w.2, mz.0, mz.1, mz.2
     );
     println!(
         "{}",
@@ -617,6 +641,9 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
             "moc_wall_seconds": moc,
             "ratio_min": r.0,
             "ratio_median": r.1,
+            "context_width": width,
+            "zero_context_over_ppo": [w.0, w.1, w.2],
+            "moc_over_zero_context": [mz.0, mz.1, mz.2],
             "ratio_max": r.2,
             "cpu_ratio_median": cpu.map(|c| c.1),
             "load_before": load_before,
@@ -638,6 +665,15 @@ fn thread_cpu_seconds() -> Option<f64> {
 }
 
 /// A benchmark run: 4 env copies, seed 0, no evaluation, no checkpoints.
+/// The context width of MOC's agent on the env of `spec` (built once, nothing trained).
+fn moc_context_width(spec: &RunSpec) -> anyhow::Result<usize> {
+    use moc_api::registry::{PluginKind, typed_config};
+    let env_cfg = typed_config::<dyn moc_api::EnvConfig>(PluginKind::Env, &spec.env)?;
+    let env = env_cfg.build()?;
+    let learners = crate::train::build_learners(spec, env.spec(), env.as_ref())?;
+    Ok(learners.curriculum.context_dim())
+}
+
 fn bench_spec(
     env: &str,
     agent: serde_json::Value,
