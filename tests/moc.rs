@@ -174,17 +174,19 @@ fn probe(role: &str, input: &str, effect: &str, output: usize) -> serde_json::Va
     serde_json::json!({"type": "test/probe", "role": role, "input": input, "effect": effect, "output": output})
 }
 
+/// An agent of the fake env's sizes for contexts of `context_dim`.
+fn agent_init(context_dim: usize) -> AgentInit {
+    AgentInit {
+        obs_dim: 4,
+        action: moc_api::BoxSpace::uniform(2, -1.0, 1.0),
+        context_dim,
+        n_envs: N_ENVS,
+        seed: 3,
+    }
+}
+
 fn agent(context_dim: usize) -> FakeAgent {
-    FakeAgent::new(
-        FakeAgentConfig::default(),
-        AgentInit {
-            obs_dim: 4,
-            action: moc_api::BoxSpace::uniform(2, -1.0, 1.0),
-            context_dim,
-            n_envs: N_ENVS,
-            seed: 3,
-        },
-    )
+    FakeAgent::new(FakeAgentConfig::default(), agent_init(context_dim))
 }
 
 /// A task of the fake env's own distribution, as the trainer draws it.
@@ -381,13 +383,7 @@ fn float_outer_step_matches_autodiff(config: MocConfig) {
             learning_rate: 1e-2,
             ..PpoConfig::default()
         },
-        AgentInit {
-            obs_dim: 4,
-            action: moc_api::BoxSpace::uniform(2, -1.0, 1.0),
-            context_dim: moc.context_dim(),
-            n_envs: N_ENVS,
-            seed: 3,
-        },
+        agent_init(moc.context_dim()),
     )
     .unwrap();
     assert!(

@@ -676,6 +676,32 @@ impl Mlp {
         cache: &mut MlpCache,
         grads: &mut [Vec<f32>],
     ) {
+        self.backprop(params, d_out, cache, Some(grads), None);
+    }
+
+    /// `dL/dx` of the last [`Mlp::forward`] for `d_out = dL/dh_L` (`batch x d_L`), into `d_x`
+    /// (`batch x d_0`), with `dx = dz_0 W_0^T`; no parameter gradients (the critic's inputs,
+    /// not its weights, are what MOC's outer step differentiates).
+    pub fn input_gradient(
+        &self,
+        params: &[Vec<f32>],
+        d_out: &[f32],
+        cache: &mut MlpCache,
+        d_x: &mut Vec<f32>,
+    ) {
+        self.backprop(params, d_out, cache, None, Some(d_x));
+    }
+
+    /// The backward recursion of [`Mlp::backward`], with parameter gradients into `grads` and
+    /// the input gradient into `d_x`, each when given.
+    fn backprop(
+        &self,
+        params: &[Vec<f32>],
+        d_out: &[f32],
+        cache: &mut MlpCache,
+        mut grads: Option<&mut [Vec<f32>]>,
+        mut d_x: Option<&mut Vec<f32>>,
+    ) {
         let layers = self.layers();
         let batch = cache.batch;
         assert_eq!(cache.h.len(), layers + 1, "mlp backward before forward");
@@ -693,60 +719,21 @@ impl Mlp {
             let (wi, bi) = (self.first + 2 * l, self.first + 2 * l + 1);
             let (below, here) = dz.split_at_mut(l);
             let dz_l = &here[0];
-            // dW_l = h_l^T dz_l
-            gemm(&h[l], true, dz_l, None, &mut grads[wi], d_in, batch, d_out);
-            // db_l = sum over rows of dz_l
-            column_sums(dz_l, d_out, &mut grads[bi]);
-            if l > 0 {
-                // dz_{l-1} = (dz_l W_l^T) * act'(h_l)
-                transpose(&params[wi], d_in, d_out, &mut t_w[l]);
-                let dz_below = sized(&mut below[l - 1], batch * d_in);
-                matmul(dz_l, &t_w[l], None, dz_below, batch, d_out, d_in);
-                activation_backward(dz_below, &h[l], self.act);
+            if let Some(grads) = grads.as_deref_mut() {
+                // dW_l = h_l^T dz_l
+                gemm(&h[l], true, dz_l, None, &mut grads[wi], d_in, batch, d_out);
+                // db_l = sum over rows of dz_l
+                column_sums(dz_l, d_out, &mut grads[bi]);
             }
-        }
-    }
-}
-
-impl Mlp {
-    /// `dL/dx` of the last [`Mlp::forward`] for `d_out = dL/dh_L` (`batch x d_L`), into `d_x`
-    /// (`batch x d_0`); no parameter gradients (the critic's inputs, not its weights, are
-    /// what MOC's outer step differentiates).
-    ///
-    /// ```text
-    /// dz_{L-1} = d_out,  dz_{l-1} = (dz_l W_l^T) * act'(h_l),  dx = dz_0 W_0^T
-    /// ```
-    pub fn input_gradient(
-        &self,
-        params: &[Vec<f32>],
-        d_out: &[f32],
-        cache: &mut MlpCache,
-        d_x: &mut Vec<f32>,
-    ) {
-        let layers = self.layers();
-        let batch = cache.batch;
-        assert_eq!(
-            cache.h.len(),
-            layers + 1,
-            "mlp input gradient before forward"
-        );
-        assert_eq!(
-            d_out.len(),
-            batch * self.dims[layers],
-            "mlp input gradient: d_out shape"
-        );
-        let MlpCache { h, dz, t_w, .. } = cache;
-        dz.resize_with(layers, Vec::new);
-        t_w.resize_with(layers, Vec::new);
-        sized(&mut dz[layers - 1], d_out.len()).copy_from_slice(d_out);
-        for l in (0..layers).rev() {
-            let (d_in, d_out) = (self.dims[l], self.dims[l + 1]);
-            let wi = self.first + 2 * l;
+            // dz_{l-1} = (dz_l W_l^T) * act'(h_l); at l = 0 without the activation: dx.
+            let target = match (l, d_x.as_deref_mut()) {
+                (0, Some(d_x)) => d_x,
+                (0, None) => continue,
+                _ => &mut below[l - 1],
+            };
             transpose(&params[wi], d_in, d_out, &mut t_w[l]);
-            let (below, here) = dz.split_at_mut(l);
-            let target = if l > 0 { &mut below[l - 1] } else { &mut *d_x };
             let d_below = sized(target, batch * d_in);
-            matmul(&here[0], &t_w[l], None, d_below, batch, d_out, d_in);
+            matmul(dz_l, &t_w[l], None, d_below, batch, d_out, d_in);
             if l > 0 {
                 activation_backward(d_below, &h[l], self.act);
             }

@@ -124,6 +124,14 @@ impl MocCurriculum {
         })
     }
 
+    /// The curricula of this outer episode's generations `tags`, recomputed from their stored
+    /// inputs with `theta_b` from `source`.
+    fn regenerate(&self, source: ThetaSource, tags: &[u64]) -> Result<Generated> {
+        let inputs: Vec<_> = tags.iter().map(|t| &self.records[t].input).collect();
+        let (layout, generator, env) = (&self.layout, &self.generator, &self.env);
+        generate(layout, generator, env, source, &inputs, &self.device)
+    }
+
     /// The outer batch of transitions `indices` of `rollout`, its curricula regenerated with
     /// `theta_b` from `source`, and that generation.
     fn outer_batch(
@@ -136,16 +144,8 @@ impl MocCurriculum {
         let grouped = self.group(rollout, indices)?;
         let (indices, order) = (&grouped.rows[..], &grouped.tags);
         let gen_of_row: Vec<i64> = grouped.gen_of_row.iter().map(|&j| j as i64).collect();
-        let inputs: Vec<_> = order.iter().map(|t| &self.records[t].input).collect();
+        let g = self.regenerate(source, order)?;
         let dev = &self.device;
-        let g = generate(
-            &self.layout,
-            &self.generator,
-            &self.env,
-            source,
-            &inputs,
-            dev,
-        )?;
 
         let (od, ad, cd) = (rollout.obs_dim, rollout.act_dim, rollout.context_dim);
         let b = indices.len();
@@ -450,20 +450,8 @@ impl MocCurriculum {
             params: &self.params,
             track: false,
         };
-        let inputs: Vec<_> = grouped
-            .tags
-            .iter()
-            .map(|t| &self.records[t].input)
-            .collect();
+        let g = self.regenerate(source, &grouped.tags)?;
         let dev = &self.device;
-        let g = generate(
-            &self.layout,
-            &self.generator,
-            &self.env,
-            source,
-            &inputs,
-            dev,
-        )?;
         let od = rollout.obs_dim;
         let rows = &grouped.rows;
         let b = rows.len();
