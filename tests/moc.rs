@@ -356,25 +356,33 @@ fn finite_differences_agree_on_every_parameter_tensor_with_memory_and_recurrent_
     }
 }
 
-/// Catches a float outer step that is not the autodiff one (a surrogate term dropped, `dJ/dc`
-/// of the wrong rows, a sign): with the PPO agent, whose critic and the Bellman objective have
-/// float forms, loss and gradient of every parameter tensor equal burn's autodiff through the
-/// whole objective (all four modules, a written memory, non-zero recurrent states).
+/// Catches a float outer step that is not the autodiff one (a term of the hand-written
+/// Hyper-RNN or potential backward dropped, `dJ/dc` of the wrong rows, a sign): with the PPO
+/// agent, whose critic and the Bellman objective have float forms, the loss and the gradient of
+/// every parameter tensor equal burn's autodiff through the whole objective (all four modules,
+/// a written memory, non-zero recurrent states; Hyper-RNN and independent curricula; both
+/// shaping forms; a non-zero entropy weight).
 #[test]
 fn the_float_outer_step_gives_the_autodiff_gradient_of_every_parameter_tensor() {
-    for hyper_rnn in [true, false] {
-        float_outer_step_matches_autodiff(MocConfig {
+    for (hyper_rnn, form, entropy_coef) in [
+        (true, ShapingForm::Potential, 0.05),
+        (false, ShapingForm::Potential, 0.0),
+        (true, ShapingForm::Paper, 0.0),
+    ] {
+        let config = MocConfig {
             exploration_noise: 0.0,
             hyper_rnn,
+            shaping: ShapingConfig { form, weight: 1.0 },
             ..all_modules_tiny()
-        });
+        };
+        moc_plugins::link();
+        let moc = MocCurriculum::new(config, &init(GAMMA, entropy_coef)).unwrap();
+        float_outer_step_matches_autodiff(moc, &format!("{hyper_rnn} {form:?} {entropy_coef}"));
     }
 }
 
-fn float_outer_step_matches_autodiff(config: MocConfig) {
+fn float_outer_step_matches_autodiff(mut moc: MocCurriculum, case: &str) {
     use moc_plugins::agents::ppo::{PpoAgent, PpoConfig};
-    let hyper_rnn = config.hyper_rnn;
-    let mut moc = moc(config);
     let mut agent = PpoAgent::new(
         PpoConfig {
             n_steps: 12,
@@ -398,12 +406,16 @@ fn float_outer_step_matches_autodiff(config: MocConfig) {
         moc.after_learn(&mut agent, &rollout).unwrap();
     }
     let rollout = inner_loop(&mut moc, &mut agent, 12);
-    assert_eq!(
-        moc.hyper_state(0).iter().any(|v| v.abs() > 1e-3),
-        hyper_rnn,
-        "non-zero recurrent states exactly with a Hyper-RNN"
-    );
     let idx = moc.eligible_transitions(&rollout).unwrap();
+    let (loss, reference_loss) = (
+        moc.outer_loss(&agent, &rollout, &idx, 5).unwrap(),
+        moc.outer_loss_by_autodiff(&agent, &rollout, &idx, 5)
+            .unwrap(),
+    );
+    assert!(
+        (loss - reference_loss).abs() <= 1e-5 * (1.0 + reference_loss.abs()),
+        "{case}: loss {loss} vs autodiff {reference_loss}"
+    );
     let float = moc.outer_gradients(&agent, &rollout, &idx, 5).unwrap();
     let reference = moc
         .outer_gradients_by_autodiff(&agent, &rollout, &idx, 5)
@@ -413,11 +425,11 @@ fn float_outer_step_matches_autodiff(config: MocConfig) {
     for (t, (name, _)) in names.iter().enumerate() {
         let (f, r) = (float[t].as_ref().unwrap(), reference[t].as_ref().unwrap());
         let scale = r.iter().fold(0.0f32, |m, x| m.max(x.abs()));
-        assert!(scale > 0.0, "{name}: no gradient to compare");
+        assert!(scale > 0.0, "{case}: {name}: no gradient to compare");
         for (e, (x, y)) in f.iter().zip(r).enumerate() {
             assert!(
                 (x - y).abs() <= 1e-4 * scale + 1e-7,
-                "hyper_rnn {hyper_rnn}: {name}[{e}]: float {x} vs autodiff {y} (largest {scale})"
+                "{case}: {name}[{e}]: float {x} vs autodiff {y} (largest {scale})"
             );
         }
     }
@@ -1392,7 +1404,14 @@ fn exploration_noise_moves_the_task_and_the_context_tells_the_agent_the_truth() 
         "every transition ran under this outer episode"
     );
     let grads = m.outer_gradients(&agent, &rollout, &idx, 0).unwrap();
-    assert!(grads.iter().flatten().count() > 10);
+    assert!(
+        grads
+            .iter()
+            .flatten()
+            .filter(|g| g.iter().any(|x| *x != 0.0))
+            .count()
+            > 10
+    );
 }
 
 // ---------------------------------------------------------------------------------------

@@ -144,12 +144,89 @@ impl BaseRnn {
         for (hk, row) in h.iter().zip(w_h.chunks_exact(hd)) {
             h_next.iter_mut().zip(row).for_each(|(p, w)| *p += hk * w);
         }
-        h_next.iter_mut().for_each(|p| *p = p.tanh());
+        h_next.iter_mut().for_each(|p| *p = rational_tanh(*p));
         y.copy_from_slice(b_o);
         for (hj, row) in h_next.iter().zip(w_o.chunks_exact(o)) {
             y.iter_mut().zip(row).for_each(|(acc, w)| *acc += hj * w);
         }
     }
+
+    /// `dL/dtheta` of [`BaseRnn::step_values`] for `d_y = dL/dy` (`[output]`), added into
+    /// `d_theta` (`[P]`, the `theta_b` layout); `h` as there (empty: the zero state, and
+    /// `W_h` gets no gradient). `h` and `x` are inputs, not differentiated:
+    /// ```text
+    /// dW_o = h' d_y^T,  db_o = d_y,  dpre = (W_o d_y) * (1 - h'^2),  dW_x = x dpre^T,
+    /// dW_h = h dpre^T,  db = dpre
+    /// ```
+    pub fn theta_gradient_values(
+        &self,
+        theta: &[f32],
+        x: &[f32],
+        h: &[f32],
+        d_y: &[f32],
+        d_theta: &mut [f32],
+    ) {
+        let (hd, o) = (self.shape.hidden, self.shape.output);
+        assert!(
+            d_y.len() == o && d_theta.len() == self.shape.param_count(),
+            "Base-RNN {:?}: wrong gradient buffer sizes",
+            self.shape
+        );
+        let (mut y, mut h_next) = (vec![0.0; o], vec![0.0; hd]);
+        self.step_values(theta, x, h, &mut y, &mut h_next);
+        let l = self.layout();
+        let w_o = &theta[l.w_o.clone()];
+        let d_pre: Vec<f32> = (0..hd)
+            .map(|j| {
+                let back: f32 = (0..o).map(|c| w_o[j * o + c] * d_y[c]).sum();
+                back * (1.0 - h_next[j] * h_next[j])
+            })
+            .collect();
+        for (j, hj) in h_next.iter().enumerate() {
+            for c in 0..o {
+                d_theta[l.w_o.start + j * o + c] += hj * d_y[c];
+            }
+        }
+        for c in 0..o {
+            d_theta[l.b_o.start + c] += d_y[c];
+        }
+        for (k, xk) in x.iter().enumerate() {
+            for (j, dp) in d_pre.iter().enumerate() {
+                d_theta[l.w_x.start + k * hd + j] += xk * dp;
+            }
+        }
+        for (k, hk) in h.iter().enumerate() {
+            for (j, dp) in d_pre.iter().enumerate() {
+                d_theta[l.w_h.start + k * hd + j] += hk * dp;
+            }
+        }
+        for (j, dp) in d_pre.iter().enumerate() {
+            d_theta[l.b.start + j] += dp;
+        }
+    }
+}
+
+/// `tanh(x)` as Eigen's rational minimax approximation (`generic_fast_tanh_float`, the
+/// coefficients of PPO's `dense::fast_tanh`) in plain multiply-adds: within 5e-7 of `tanh`,
+/// odd, saturated beyond 7.9, and vectorisable over a row (the library `tanh` is one call per
+/// unit, and the rollout evaluates a potential's Base-RNN at every env step).
+fn rational_tanh(x: f32) -> f32 {
+    if x.abs() < 4e-4 {
+        return x;
+    }
+    let x = x.clamp(-7.905_311, 7.905_311);
+    let x2 = x * x;
+    let mut p = x2 * -2.760_768_5e-16 + 2.000_188e-13;
+    p = x2 * p + -8.604_672e-11;
+    p = x2 * p + 5.122_297e-8;
+    p = x2 * p + 1.485_722_4e-5;
+    p = x2 * p + 6.372_619_3e-4;
+    p = x2 * p + 4.893_524_6e-3;
+    p *= x;
+    let mut q = x2 * 1.198_258_4e-6 + 1.185_347e-4;
+    q = x2 * q + 2.268_434_6e-3;
+    q = x2 * q + 4.893_525e-3;
+    p / q
 }
 
 /// What a module's Base-RNN reads.
@@ -507,6 +584,57 @@ mod tests {
     use crate::space::BoxSpace;
     use rand::{Rng, SeedableRng};
 
+    /// Catches a wrong hand-written Base-RNN gradient (a weight block off by its offset, a
+    /// missing `1 - h'^2`, `W_h` forgotten): against burn's autodiff of the tensor form, from
+    /// a zero and from a non-zero state.
+    #[test]
+    fn base_rnn_theta_gradient_is_the_autodiffs() {
+        let shape = BaseRnnShape {
+            input: 3,
+            hidden: 4,
+            output: 2,
+        };
+        let rnn = BaseRnn::new(shape);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let mut draw =
+            |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let (theta, x, h0, d_y) = (draw(shape.param_count()), draw(3), draw(4), draw(2));
+        for h in [vec![], h0] {
+            let dev = device();
+            let t = tensor2(theta.clone(), 1, shape.param_count(), &dev).require_grad();
+            let h_t = if h.is_empty() {
+                Tensor::zeros([1, 4], &dev)
+            } else {
+                tensor2(h.clone(), 1, 4, &dev)
+            };
+            let (y, _) = rnn.step(t.clone(), tensor2(x.clone(), 1, 3, &dev), h_t);
+            let loss = (y * tensor2(d_y.clone(), 1, 2, &dev)).sum();
+            let expected = to_vec(t.grad(&loss.backward()).unwrap());
+            let mut got = vec![0.0; shape.param_count()];
+            rnn.theta_gradient_values(&theta, &x, &h, &d_y, &mut got);
+            for (i, (a, b)) in got.iter().zip(&expected).enumerate() {
+                assert!(
+                    (a - b).abs() < 1e-5,
+                    "h empty {}: theta[{i}]: {a} vs {b}",
+                    h.is_empty()
+                );
+            }
+        }
+    }
+
+    /// Catches a wrong coefficient or sign of the float form's `tanh`.
+    #[test]
+    fn rational_tanh_is_tanh_to_a_few_ulp() {
+        for i in -20_000..=20_000 {
+            let x = i as f32 * 5e-4;
+            let err = (rational_tanh(x) as f64 - (x as f64).tanh()).abs();
+            assert!(err < 5e-7, "tanh({x}): error {err}");
+            assert_eq!(rational_tanh(-x), -rational_tanh(x));
+            assert!(rational_tanh(x).abs() <= 1.0);
+        }
+        assert!((rational_tanh(40.0) - 1.0).abs() < 2e-7);
+    }
+
     /// The tensor form and the float form of the Base-RNN are the same function, with a
     /// non-zero hidden state and different weights per row.
     #[test]
@@ -539,7 +667,7 @@ mod tests {
                 &mut hv,
             );
             for (a, b) in yv.iter().zip(&y[r * 2..(r + 1) * 2]) {
-                assert!((a - b).abs() < 1e-6, "y row {r}: {a} vs {b}");
+                assert!((a - b).abs() < 5e-6, "y row {r}: {a} vs {b}");
             }
             for (a, b) in hv.iter().zip(&h_next[r * 4..(r + 1) * 4]) {
                 assert!((a - b).abs() < 1e-6, "h' row {r}: {a} vs {b}");

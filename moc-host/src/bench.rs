@@ -522,8 +522,8 @@ pub fn overhead_agent() -> serde_json::Value {
 
 /// `moc bench moc-overhead --env E --steps N --repeats R` (`--repeats` is `--pairs`): wall time of MOC (all four
 /// modules, Bellman objective) over plain PPO on the same env, agent, budget and seed, as `R`
-/// alternating rounds (PPO, MOC, PPO + zero context, PPO, ...) in one process, so a change of
-/// machine load hits every side; prints every round and min / median / max of the ratios.
+/// rounds of PPO, MOC and PPO + zero context (in an order that rotates from round to round) in
+/// one process, so a change of machine load hits every side; prints every round and min / median / max of the ratios.
 /// Goal: <= 1.10. The third arm (`zero-context` of MOC's context width) is the same agent
 /// with MOC's wider input and none of MOC's work: its ratio to PPO is what the wider input
 /// alone costs, MOC's to it what MOC's machinery costs.
@@ -559,41 +559,39 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
     let (mut ppo, mut moc, mut ratios, mut cpu_ratios) = (vec![], vec![], vec![], vec![]);
     let (mut width_ratios, mut machinery_ratios) = (vec![], vec![]);
     let mut env_steps = 0;
-    for pair in 0..repeats {
-        let c0 = thread_cpu_seconds();
-        let p = run(None)?;
-        let c1 = thread_cpu_seconds();
-        let m = run(Some(serde_json::json!({ "type": "moc" })))?;
-        let c2 = thread_cpu_seconds();
-        let z = run(Some(
-            serde_json::json!({ "type": "zero-context", "width": width }),
-        ))?;
-        env_steps = p.env_steps;
-        width_ratios.push(z.wall_seconds / p.wall_seconds);
-        machinery_ratios.push(m.wall_seconds / z.wall_seconds);
-        let ratio = m.wall_seconds / p.wall_seconds;
-        let cpu = match (c0, c1, c2) {
-            (Some(a), Some(b), Some(c)) if b > a => {
-                cpu_ratios.push((c - b) / (b - a));
-                format!(
-                    ", CPU {:.2} s / {:.2} s = {:.3}",
-                    c - b,
-                    b - a,
-                    (c - b) / (b - a)
-                )
+    for round in 0..repeats {
+        // The arms' order rotates from round to round, so no arm always runs first or last.
+        let arms = [
+            None,
+            Some(serde_json::json!({ "type": "moc" })),
+            Some(serde_json::json!({ "type": "zero-context", "width": width })),
+        ];
+        let mut timed = [(0.0, None); 3]; // (wall seconds, training-thread CPU seconds)
+        for a in (0..3).map(|i| (i + round) % 3) {
+            let c0 = thread_cpu_seconds();
+            let r = run(arms[a].clone())?;
+            let cpu = thread_cpu_seconds().zip(c0).map(|(c1, c0)| c1 - c0);
+            env_steps = r.env_steps;
+            timed[a] = (r.wall_seconds, cpu);
+        }
+        let [(p, p_cpu), (m, m_cpu), (z, _)] = timed;
+        width_ratios.push(z / p);
+        machinery_ratios.push(m / z);
+        let ratio = m / p;
+        let cpu = match (m_cpu, p_cpu) {
+            (Some(mc), Some(pc)) if pc > 0.0 => {
+                cpu_ratios.push(mc / pc);
+                format!(", CPU {mc:.2} s / {pc:.2} s = {:.3}", mc / pc)
             }
             _ => String::new(),
         };
         println!(
-            "round {}: PPO {:.2} s, MOC {:.2} s, MOC / PPO = {ratio:.3}{cpu}; \
-             PPO + {width} zero context values {:.2} s",
-            pair + 1,
-            p.wall_seconds,
-            m.wall_seconds,
-            z.wall_seconds
+            "round {}: PPO {p:.2} s, MOC {m:.2} s, MOC / PPO = {ratio:.3}{cpu}; \
+             PPO + {width} zero context values {z:.2} s",
+            round + 1,
         );
-        ppo.push(p.wall_seconds);
-        moc.push(m.wall_seconds);
+        ppo.push(p);
+        moc.push(m);
         ratios.push(ratio);
     }
     let stats = |v: &[f64]| {
@@ -616,7 +614,7 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
         );
     }
     println!(
-        "{env}, {env_steps} env steps, {repeats} alternating rounds, load {load_before} -> {}: \
+        "{env}, {env_steps} env steps, {repeats} rounds (rotating order), load {load_before} -> {}: \
          MOC / PPO min {:.3} median {:.3} max {:.3} (goal <= 1.10); PPO median {:.2} s, MOC median {:.2} s",
         load(),
         r.0,
@@ -664,7 +662,6 @@ fn thread_cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0) // USER_HZ is 100 on Linux
 }
 
-/// A benchmark run: 4 env copies, seed 0, no evaluation, no checkpoints.
 /// The context width of MOC's agent on the env of `spec` (built once, nothing trained).
 fn moc_context_width(spec: &RunSpec) -> anyhow::Result<usize> {
     use moc_api::registry::{PluginKind, typed_config};
@@ -674,6 +671,7 @@ fn moc_context_width(spec: &RunSpec) -> anyhow::Result<usize> {
     Ok(learners.curriculum.context_dim())
 }
 
+/// A benchmark run: 4 env copies, seed 0, no evaluation, no checkpoints.
 fn bench_spec(
     env: &str,
     agent: serde_json::Value,

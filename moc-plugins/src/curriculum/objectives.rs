@@ -4,7 +4,7 @@
 
 use moc_api::backend::Tensor;
 use moc_api::{
-    Critic, CriticValues, ObjectiveConfig, OuterBatch, OuterObjective, OuterValues,
+    Critic, CriticValues, MocError, ObjectiveConfig, OuterBatch, OuterObjective, OuterValues,
     OuterValuesGrad, Result,
 };
 use serde::{Deserialize, Serialize};
@@ -76,15 +76,31 @@ impl Bellman {
     ) -> Result<OuterValuesGrad> {
         let alpha = self.alpha.unwrap_or(b.entropy_coef);
         let (n, ad, cd) = (b.batch, b.act_dim, b.context_dim);
+        let bad = |what: &str, got: usize, want: usize| {
+            Err(MocError::invalid(format!(
+                "bellman: the critic's float form gave {got} values of {what}, expected {want}"
+            )))
+        };
         let (a_next, logp_next) = critic.sample_action(&b.next_obs, &b.context, b.seed)?;
+        if a_next.len() != n * ad || logp_next.len() != n {
+            return bad(
+                "a' and log pi(a')",
+                a_next.len() + logp_next.len(),
+                n * ad + n,
+            );
+        }
         let cat = |x: &[f32], y: &[f32]| [x, y].concat();
-        let (mut loss, mut g) = (0.0f64, vec![0.0f32; n]);
+        let (mut loss, mut g, mut q_len) = (0.0f64, vec![0.0f32; n], 2 * n);
         let both = critic.q_value_vjp(
             &cat(&b.obs, &b.next_obs),
             &cat(&b.actions, &a_next),
             &cat(&b.context, &b.context),
             &mut |q: &[f32]| {
                 let mut d_q = vec![0.0f32; 2 * n];
+                if q.len() != 2 * n {
+                    q_len = q.len();
+                    return d_q;
+                }
                 for i in 0..n {
                     let soft_next = q[n + i] - alpha * logp_next[i];
                     let y = b.rewards[i] + b.shaping[i] + b.gamma * b.not_done[i] * soft_next;
@@ -97,6 +113,16 @@ impl Bellman {
                 d_q
             },
         )?;
+        if q_len != 2 * n || both.q.len() != 2 * n {
+            return bad("Q", q_len.max(both.q.len()), 2 * n);
+        }
+        if both.d_action.len() != 2 * n * ad || both.d_context.len() != 2 * n * cd {
+            return bad(
+                "dQ/da and dQ/dc",
+                both.d_action.len() + both.d_context.len(),
+                2 * n * (ad + cd),
+            );
+        }
         let d_logp: Vec<f32> = (0..n)
             .map(|i| g[i] * b.gamma * b.not_done[i] * alpha)
             .collect();
@@ -107,6 +133,9 @@ impl Bellman {
             &both.d_action[n * ad..],
             &d_logp,
         )?;
+        if through_sample.len() != n * cd {
+            return bad("da'/dc", through_sample.len(), n * cd);
+        }
         let d_context = (0..n * cd)
             .map(|j| both.d_context[j] + both.d_context[n * cd + j] + through_sample[j])
             .collect();

@@ -13,8 +13,9 @@
 //!              c' = s(f) c + s(i) tanh(g),  h' = s(o) tanh(c')
 //! module k:    theta_b^k = W_z^k h' + b_z^k
 //! ```
-//! The parameters live in [`Params`]; [`Generator::thetas`] runs on tensors of them, on the
-//! autodiff device for the outer step or the plain one for the rollout's generations.
+//! The parameters live in [`Params`]. The rollout's generations and the outer step run the
+//! float form (`hyper/float.rs`, with its hand-written backward); [`Generator::thetas`] on
+//! tensors of the parameters is the autodiff reference the float form is tested against.
 
 mod float;
 

@@ -38,6 +38,20 @@ struct Grouped {
     ranges: Vec<std::ops::Range<usize>>,
 }
 use super::generation::{Generated, ThetaSource, generate};
+
+/// One evaluation of the outer loss (see `loss_and_gradient_source`).
+struct OuterPass {
+    /// `J`.
+    value: f32,
+    /// A scalar whose autodiff gradient is `dJ/dtheta` (less `d_potential`'s part); `None`:
+    /// nothing left for autodiff (no context).
+    source: Option<Tensor<1>>,
+    /// The regenerated curricula.
+    generated: Generated,
+    /// `dJ/dtheta_b` of the potential computed by hand, `[g * P]` (empty: none, or all in
+    /// `source`).
+    d_potential: Vec<f32>,
+}
 use super::params::gradients;
 
 impl MocCurriculum {
@@ -133,14 +147,18 @@ impl MocCurriculum {
     }
 
     /// The outer batch of transitions `indices` of `rollout`, its curricula regenerated with
-    /// `theta_b` from `source`, and that generation.
+    /// `theta_b` from `source`, that generation and the rows' grouping. `F` is the
+    /// differentiable tensor of [`MocCurriculum::shaping_tensor`] with `shaping_tensor`, else
+    /// the float values of [`MocCurriculum::float_shaping`] (constants: the float path
+    /// differentiates them by hand).
     fn outer_batch(
         &self,
         source: ThetaSource,
         rollout: &Rollout,
         indices: &[usize],
         seed: u64,
-    ) -> Result<(OuterBatch, Generated)> {
+        shaping_tensor: bool,
+    ) -> Result<(OuterBatch, Generated, Grouped)> {
         let grouped = self.group(rollout, indices)?;
         let (indices, order) = (&grouped.rows[..], &grouped.tags);
         let gen_of_row: Vec<i64> = grouped.gen_of_row.iter().map(|&j| j as i64).collect();
@@ -186,13 +204,17 @@ impl MocCurriculum {
                 .collect();
             g.context.clone().select(0, row_gen) + tensor2(offsets, b, cd, dev)
         };
-        let shaping = self.shaping_tensor(
-            &g.thetas,
-            &grouped.ranges,
-            obs.clone(),
-            next_obs.clone(),
-            not_done.clone(),
-        )?;
+        let shaping = if shaping_tensor {
+            self.shaping_tensor(
+                &g.thetas,
+                &grouped.ranges,
+                obs.clone(),
+                next_obs.clone(),
+                not_done.clone(),
+            )?
+        } else {
+            tensor1(self.float_shaping(&g, &grouped, rollout, None).0, dev)
+        };
         // The rollout's rewards include the F the episode ran under; the target adds the
         // (differentiable) F back, so the env reward is what enters here.
         let env_rewards: Vec<f32> = indices
@@ -223,7 +245,57 @@ impl MocCurriculum {
             entropy_coef: self.entropy_coef,
             seed,
         };
-        Ok((batch, g))
+        Ok((batch, g, grouped))
+    }
+
+    /// `F(s, s')` of the rows of `grouped` on floats (zeros without a potential module), each
+    /// from its generation's potential `theta_b` (the same functions as the rollout's
+    /// [`moc_api::BaseRnn::step_values`] and [`super::shaping::Shaping::term`]); with `d_f =
+    /// dJ/dF` per row also `dJ/dtheta_b` of the potential, `[g * P]`, by hand:
+    /// `dJ/dy(s) = dJ/dF dF/dphi(s) phi'(y(s))` (and the same at `s'`), then
+    /// [`moc_api::BaseRnn::theta_gradient_values`].
+    fn float_shaping(
+        &self,
+        generated: &Generated,
+        grouped: &Grouped,
+        rollout: &Rollout,
+        d_f: Option<&[f32]>,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let (Some(k), Some(shaping)) = (self.layout.potential, self.shaping) else {
+            return (vec![0.0; grouped.rows.len()], vec![]);
+        };
+        let base = &self.layout.slots[k].base;
+        let p = base.shape.param_count();
+        let theta = to_vec(generated.thetas[k].clone());
+        let od = rollout.obs_dim;
+        let mut d_theta = vec![0.0; if d_f.is_some() { theta.len() } else { 0 }];
+        let (mut y, mut h) = ([0.0f32], vec![0.0; base.shape.hidden]);
+        let f = (0..grouped.rows.len())
+            .map(|r| {
+                let (i, j) = (grouped.rows[r], grouped.gen_of_row[r]);
+                let th = &theta[j * p..(j + 1) * p];
+                let states = [
+                    &rollout.obs[i * od..(i + 1) * od],
+                    &rollout.next_obs[i * od..(i + 1) * od],
+                ];
+                let ys = states.map(|x| {
+                    base.step_values(th, x, &[], &mut y, &mut h);
+                    y[0]
+                });
+                let [phi_s, phi_next] = ys.map(|y| shaping.map.apply(y));
+                let done = rollout.terminated[i];
+                if let Some(d_f) = d_f {
+                    let (ds, dn) = shaping.term_partials(phi_s, phi_next, done);
+                    for ((x, y), d_phi) in states.iter().zip(ys).zip([ds, dn]) {
+                        let d_y = [d_f[r] * d_phi * shaping.map.derivative(y)];
+                        let d = &mut d_theta[j * p..(j + 1) * p];
+                        base.theta_gradient_values(th, x, &[], &d_y, d);
+                    }
+                }
+                shaping.term(phi_s, phi_next, done)
+            })
+            .collect();
+        (f, d_theta)
     }
 
     /// The outer loss `J` on transitions `indices` (curricula from `source`), a scalar
@@ -231,9 +303,11 @@ impl MocCurriculum {
     ///
     /// With float forms of the objective and the critic ([`OuterObjective::loss_values`],
     /// [`moc_api::Critic::values`]) and `float_objective`, `J`, `dJ/dc` and `dJ/dF` come
-    /// without tensors and the tensor is the surrogate `sum(c * dJ/dc) + sum(F * dJ/dF)`
-    /// (`dJ/dc`, `dJ/dF` constants): by the chain rule its gradient is `dJ/dtheta`, and
-    /// autodiff only runs from the source to `c` and `F`. Otherwise the tensor is `J`.
+    /// without tensors: `F` and its gradient in the potential's `theta_b` are computed by hand
+    /// ([`MocCurriculum::float_shaping`], returned as the fourth value) and the tensor is the
+    /// surrogate `sum(c * dJ/dc)` (`dJ/dc` a constant), whose gradient by the chain rule is
+    /// the rest of `dJ/dtheta`; autodiff only runs from the source to `c`. Otherwise the
+    /// tensor is `J`.
     fn loss_and_gradient_source(
         &self,
         source: ThetaSource,
@@ -242,34 +316,53 @@ impl MocCurriculum {
         indices: &[usize],
         seed: u64,
         float_objective: bool,
-    ) -> Result<(f32, Tensor<1>, Generated)> {
+    ) -> Result<OuterPass> {
         let critic = agent.critic().ok_or_else(|| {
             MocError::invalid("moc needs an agent with a critic (Agent::critic returned None)")
         })?;
-        let (batch, generated) = self.outer_batch(source, rollout, indices, seed)?;
         let float = critic.values().filter(|_| float_objective);
-        if let Some(values) = float
-            && let Some(result) = self.objective.loss_values(&batch.values(), values)
-        {
-            let g = result?;
-            let [b, cd] = batch.context.dims();
-            if g.d_context.len() != b * cd || g.d_shaping.len() != b {
-                return Err(MocError::invalid(format!(
-                    "moc.objective: float gradients of {} context and {} shaping values for {b} \
-                     transitions with contexts of {cd}",
-                    g.d_context.len(),
-                    g.d_shaping.len()
-                )));
+        let (mut batch, generated, grouped) =
+            self.outer_batch(source, rollout, indices, seed, float.is_none())?;
+        if let Some(values) = float {
+            if let Some(result) = self.objective.loss_values(&batch.values(), values) {
+                let g = result?;
+                let [b, cd] = batch.context.dims();
+                if g.d_context.len() != b * cd || g.d_shaping.len() != b {
+                    return Err(MocError::invalid(format!(
+                        "moc.objective: float gradients of {} context and {} shaping values \
+                         for {b} transitions with contexts of {cd}",
+                        g.d_context.len(),
+                        g.d_shaping.len()
+                    )));
+                }
+                let dev = &self.device;
+                let surrogate =
+                    (cd > 0).then(|| (batch.context * tensor2(g.d_context, b, cd, dev)).sum());
+                let (_, d_potential) =
+                    self.float_shaping(&generated, &grouped, rollout, Some(&g.d_shaping));
+                return Ok(OuterPass {
+                    value: g.loss,
+                    source: surrogate,
+                    generated,
+                    d_potential,
+                });
             }
-            let dev = &self.device;
-            let mut surrogate = (batch.shaping * tensor1(g.d_shaping, dev)).sum();
-            if cd > 0 {
-                surrogate = surrogate + (batch.context * tensor2(g.d_context, b, cd, dev)).sum();
-            }
-            return Ok((g.loss, surrogate, generated));
+            // No float form of the objective: F as a differentiable tensor after all.
+            batch.shaping = self.shaping_tensor(
+                &generated.thetas,
+                &grouped.ranges,
+                batch.obs.clone(),
+                batch.next_obs.clone(),
+                batch.not_done.clone(),
+            )?;
         }
         let loss = self.objective.loss(&batch, critic)?;
-        Ok((to_vec(loss.clone())[0], loss, generated))
+        Ok(OuterPass {
+            value: to_vec(loss.clone())[0],
+            source: Some(loss),
+            generated,
+            d_potential: vec![],
+        })
     }
 
     /// `J` and `dJ/dtheta_h` per parameter tensor: autodiff from the float generator's
@@ -286,17 +379,25 @@ impl MocCurriculum {
             params: &self.params,
             track: true,
         };
-        let (value, tensor, generated) =
-            self.loss_and_gradient_source(source, agent, rollout, indices, seed, true)?;
-        let grads = tensor.backward();
-        let d_thetas: Vec<Vec<f32>> = generated
+        let pass = self.loss_and_gradient_source(source, agent, rollout, indices, seed, true)?;
+        let (value, generated) = (pass.value, &pass.generated);
+        let grads = pass.source.map(|s| s.backward());
+        let mut d_thetas: Vec<Vec<f32>> = generated
             .thetas
             .iter()
-            .map(|t| match t.grad(&grads) {
+            .map(|t| match grads.as_ref().and_then(|g| t.grad(g)) {
                 Some(d) => to_vec(d),
                 None => vec![0.0; t.dims().iter().product()],
             })
             .collect();
+        if let Some(k) = self.layout.potential
+            && !pass.d_potential.is_empty()
+        {
+            d_thetas[k]
+                .iter_mut()
+                .zip(&pass.d_potential)
+                .for_each(|(d, h)| *d += h);
+        }
         let tape = generated
             .tape
             .as_ref()
@@ -382,11 +483,29 @@ impl MocCurriculum {
         };
         Ok(self
             .loss_and_gradient_source(source, agent, rollout, indices, seed, true)?
-            .0)
+            .value)
+    }
+
+    /// [`MocCurriculum::outer_loss`] by burn all the way (the tensor Hyper-RNN, the tensor
+    /// objective and `F`): the reference of the float path.
+    pub fn outer_loss_by_autodiff(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<f32> {
+        self.check_rollout(rollout)?;
+        let p = self.params.tensors(&self.device, false);
+        let source = ThetaSource::Tensors(&p);
+        Ok(self
+            .loss_and_gradient_source(source, agent, rollout, indices, seed, false)?
+            .value)
     }
 
     /// The gradient of the outer loss for every parameter tensor, in the order of
-    /// [`MocCurriculum::parameters`].
+    /// [`MocCurriculum::parameters`] (always `Some`: a tensor no gradient reaches gets zeros;
+    /// the `Option` is the autodiff reference's, where `None` means "cut from the graph").
     pub fn outer_gradients(
         &self,
         agent: &dyn Agent,
@@ -411,7 +530,7 @@ impl MocCurriculum {
     ) -> Result<Vec<Option<Vec<f32>>>> {
         self.check_rollout(rollout)?;
         let p = self.params.tensors(&self.device, true);
-        let (_, loss, _) = self.loss_and_gradient_source(
+        let pass = self.loss_and_gradient_source(
             ThetaSource::Tensors(&p),
             agent,
             rollout,
@@ -419,7 +538,10 @@ impl MocCurriculum {
             seed,
             false,
         )?;
-        Ok(gradients(&p, &loss.backward()))
+        let source = pass
+            .source
+            .expect("the autodiff path differentiates the loss");
+        Ok(gradients(&p, &source.backward()))
     }
 
     /// One Adam step on the outer loss of `indices`; returns the loss before the step.

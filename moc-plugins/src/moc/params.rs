@@ -1,9 +1,9 @@
 //! The generator's parameters `theta_h` as plain buffers, and the outer step's Adam.
 //!
-//! The master copy of every parameter tensor is a `Vec<f32>` (like PPO's): the outer step
-//! builds autodiff leaves from the buffers, reads their gradients back and applies Adam in
-//! plain Rust, so parameters *and* Adam's moments round-trip exactly through a checkpoint.
-//! The rollout's generations use inference tensors of the same buffers (no autodiff graph).
+//! The master copy of every parameter tensor is a `Vec<f32>` (like PPO's): the float
+//! generator reads the buffers, the outer step's gradients come back as buffers and Adam
+//! runs in plain Rust, so parameters *and* Adam's moments round-trip exactly through a
+//! checkpoint. [`Params::tensors`] gives autodiff leaves for the burn reference.
 
 use moc_api::backend::{Device, Tensor, tensor2};
 use moc_api::{MocError, Result};
@@ -11,6 +11,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::exact::f32_bits_nested;
+use crate::agents::dense::adam_update;
 
 /// Named `[rows, cols]` parameter tensors (a vector is `[1, n]`, so a bias broadcasts over
 /// rows).
@@ -147,14 +148,20 @@ impl Adam {
         self.steps += 1;
         let t = self.steps as i32;
         let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
+        // The same step as `lr * (m / c1) / (sqrt(v / c2) + eps)`, with the bias corrections
+        // folded into two scalars (PPO's vectorised kernel).
+        let (step, inv_bc2_sqrt) = (lr / c1, 1.0 / c2.sqrt());
+        let mut zeros = vec![];
         for (k, theta) in params.values.iter_mut().enumerate() {
+            let g = match &grads[k] {
+                Some(g) => g.as_slice(),
+                None => {
+                    zeros.resize(theta.len(), 0.0);
+                    &zeros[..theta.len()]
+                }
+            };
             let (m, v) = (&mut self.m[k], &mut self.v[k]);
-            for i in 0..theta.len() {
-                let g = grads[k].as_ref().map_or(0.0, |g| g[i]);
-                m[i] = BETA1 * m[i] + (1.0 - BETA1) * g;
-                v[i] = BETA2 * v[i] + (1.0 - BETA2) * g * g;
-                theta[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + EPS);
-            }
+            adam_update(theta, g, m, v, BETA1, BETA2, step, inv_bc2_sqrt, EPS);
         }
     }
 }

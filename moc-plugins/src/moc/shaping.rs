@@ -86,6 +86,18 @@ impl PhiMap {
         }
     }
 
+    /// `dphi/dy` at `y`.
+    pub fn derivative(self, y: f32) -> f32 {
+        match self {
+            PhiMap::Identity => 1.0,
+            PhiMap::Tanh => 1.0 - y.tanh().powi(2),
+            PhiMap::Sigmoid => {
+                let s = self.apply(y);
+                s * (1.0 - s)
+            }
+        }
+    }
+
     /// Which map gives `phi` from `y` on probe values (within 1e-5), if any.
     pub fn identify(y: &[f32], phi: &[f32]) -> Option<PhiMap> {
         [PhiMap::Identity, PhiMap::Tanh, PhiMap::Sigmoid]
@@ -136,6 +148,28 @@ impl Shaping {
                 self.gamma * next - self.potential(phi_s)
             }
             ShapingForm::Paper => self.weight / (1.0 + (-(self.mu * phi_next - phi_s)).exp()),
+        }
+    }
+
+    /// `(dF/dphi(s), dF/dphi(s'))` of [`Shaping::term`] (the outer step's float gradient):
+    /// potential form `(-w (1 - tanh^2 phi), gamma (1 - d) w (1 - tanh^2 phi'))`, paper form
+    /// `w sigma' (-1, mu)` with `sigma' = sigma (1 - sigma)` at `mu phi' - phi`.
+    pub fn term_partials(&self, phi_s: f32, phi_next: f32, terminated: bool) -> (f32, f32) {
+        let w = self.weight;
+        match self.form {
+            ShapingForm::Potential => {
+                let d_next = if terminated {
+                    0.0
+                } else {
+                    self.gamma * w * (1.0 - phi_next.tanh().powi(2))
+                };
+                (-w * (1.0 - phi_s.tanh().powi(2)), d_next)
+            }
+            ShapingForm::Paper => {
+                let sig = 1.0 / (1.0 + (-(self.mu * phi_next - phi_s)).exp());
+                let d = w * sig * (1.0 - sig);
+                (-d, self.mu * d)
+            }
         }
     }
 
@@ -201,6 +235,39 @@ mod tests {
             "Phi(terminal) = 0"
         );
         assert!((0.0..=0.7).contains(&shaping(ShapingForm::Paper).term(-3.0, 3.0, false)));
+    }
+
+    /// Catches a wrong partial of `F` (a sign, `1 - d` dropped, `mu` on the wrong side) or of
+    /// a map: central differences of the float term and map.
+    #[test]
+    fn term_partials_and_map_derivatives_match_central_differences() {
+        let h = 1e-3f32;
+        for form in [ShapingForm::Potential, ShapingForm::Paper] {
+            let sh = shaping(form);
+            for (s, n, d) in [
+                (0.3f32, -0.8f32, false),
+                (-1.1, 0.6, true),
+                (0.9, 1.7, false),
+            ] {
+                let (ds, dn) = sh.term_partials(s, n, d);
+                let fd_s = (sh.term(s + h, n, d) - sh.term(s - h, n, d)) / (2.0 * h);
+                let fd_n = (sh.term(s, n + h, d) - sh.term(s, n - h, d)) / (2.0 * h);
+                assert!(
+                    (ds - fd_s).abs() < 1e-3,
+                    "{form:?} dF/dphi(s): {ds} vs {fd_s}"
+                );
+                assert!(
+                    (dn - fd_n).abs() < 1e-3,
+                    "{form:?} dF/dphi(s'): {dn} vs {fd_n}"
+                );
+            }
+        }
+        for m in [PhiMap::Identity, PhiMap::Tanh, PhiMap::Sigmoid] {
+            for y in [-1.5f32, 0.2, 2.0] {
+                let fd = (m.apply(y + h) - m.apply(y - h)) / (2.0 * h);
+                assert!((m.derivative(y) - fd).abs() < 1e-3, "{m:?} at {y}");
+            }
+        }
     }
 
     #[test]
