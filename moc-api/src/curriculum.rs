@@ -206,26 +206,39 @@ impl BaseRnn {
     }
 }
 
-/// `tanh(x)` as Eigen's rational minimax approximation (`generic_fast_tanh_float`, the
-/// coefficients of PPO's `dense::fast_tanh`) in plain multiply-adds: within 5e-7 of `tanh`,
-/// odd, saturated beyond 7.9, and vectorisable over a row (the library `tanh` is one call per
+/// Eigen's rational minimax approximation of `tanh` (`generic_fast_tanh_float`): `tanh(x) =
+/// x P(x^2) / Q(x^2)` for `|x| <= CLAMP` (saturated beyond), `P` and `Q` by Horner's rule
+/// from the first coefficient; `tanh(x) = x` below `4e-4`. Shared by the Base-RNN's float
+/// step and PPO's `dense::fast_tanh` (which evaluates it with fused multiply-adds).
+pub mod rational_tanh {
+    /// `|x|` beyond which the approximation is saturated.
+    pub const CLAMP: f32 = 7.905_311;
+    /// Numerator coefficients, highest power of `x^2` first.
+    pub const P: [f32; 7] = [
+        -2.760_768_5e-16,
+        2.000_188e-13,
+        -8.604_672e-11,
+        5.122_297e-8,
+        1.485_722_4e-5,
+        6.372_619_3e-4,
+        4.893_524_6e-3,
+    ];
+    /// Denominator coefficients, highest power of `x^2` first.
+    pub const Q: [f32; 4] = [1.198_258_4e-6, 1.185_347e-4, 2.268_434_6e-3, 4.893_525e-3];
+}
+
+/// `tanh(x)` by [`rational_tanh`] in plain multiply-adds: within 5e-7 of `tanh`, odd,
+/// saturated beyond 7.9, and vectorisable over a row (the library `tanh` is one call per
 /// unit, and the rollout evaluates a potential's Base-RNN at every env step).
 fn rational_tanh(x: f32) -> f32 {
+    use rational_tanh::{CLAMP, P, Q};
     if x.abs() < 4e-4 {
         return x;
     }
-    let x = x.clamp(-7.905_311, 7.905_311);
+    let x = x.clamp(-CLAMP, CLAMP);
     let x2 = x * x;
-    let mut p = x2 * -2.760_768_5e-16 + 2.000_188e-13;
-    p = x2 * p + -8.604_672e-11;
-    p = x2 * p + 5.122_297e-8;
-    p = x2 * p + 1.485_722_4e-5;
-    p = x2 * p + 6.372_619_3e-4;
-    p = x2 * p + 4.893_524_6e-3;
-    p *= x;
-    let mut q = x2 * 1.198_258_4e-6 + 1.185_347e-4;
-    q = x2 * q + 2.268_434_6e-3;
-    q = x2 * q + 4.893_525e-3;
+    let p = P[1..].iter().fold(P[0], |p, c| x2 * p + c) * x;
+    let q = Q[1..].iter().fold(Q[0], |q, c| x2 * q + c);
     p / q
 }
 

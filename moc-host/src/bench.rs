@@ -542,12 +542,6 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
         )
         .with_context(|| format!("moc-overhead on {env} (MOC needs an env with goal and initial-state boxes, e.g. point-maze or trifinger/reaching)"))
     };
-    let load = || {
-        std::fs::read_to_string("/proc/loadavg")
-            .ok()
-            .and_then(|l| l.split_whitespace().next().map(str::to_string))
-            .unwrap_or_else(|| "unknown".into())
-    };
     let moc_spec = bench_spec(
         env,
         overhead_agent(),
@@ -555,9 +549,15 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
         steps,
     );
     let width = moc_context_width(&moc_spec)?;
-    let load_before = load();
-    let (mut ppo, mut moc, mut ratios, mut cpu_ratios) = (vec![], vec![], vec![], vec![]);
-    let (mut width_ratios, mut machinery_ratios) = (vec![], vec![]);
+    let load_before = load_average();
+    let [
+        mut ppo,
+        mut moc,
+        mut ratios,
+        mut cpu_ratios,
+        mut width_ratios,
+        mut machinery_ratios,
+    ] = std::array::from_fn(|_| Samples::default());
     let mut env_steps = 0;
     for round in 0..repeats {
         // The arms' order rotates from round to round, so no arm always runs first or last.
@@ -575,12 +575,12 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
             timed[a] = (r.wall_seconds, cpu);
         }
         let [(p, p_cpu), (m, m_cpu), (z, _)] = timed;
-        width_ratios.push(z / p);
-        machinery_ratios.push(m / z);
+        width_ratios.0.push(z / p);
+        machinery_ratios.0.push(m / z);
         let ratio = m / p;
         let cpu = match (m_cpu, p_cpu) {
             (Some(mc), Some(pc)) if pc > 0.0 => {
-                cpu_ratios.push(mc / pc);
+                cpu_ratios.0.push(mc / pc);
                 format!(", CPU {mc:.2} s / {pc:.2} s = {:.3}", mc / pc)
             }
             _ => String::new(),
@@ -590,43 +590,36 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
              PPO + {width} zero context values {z:.2} s",
             round + 1,
         );
-        ppo.push(p);
-        moc.push(m);
-        ratios.push(ratio);
+        ppo.0.push(p);
+        moc.0.push(m);
+        ratios.0.push(ratio);
     }
-    let stats = |v: &[f64]| {
-        let mut s = v.to_vec();
-        s.sort_by(f64::total_cmp);
-        let median = if s.len() % 2 == 1 {
-            s[s.len() / 2]
-        } else {
-            (s[s.len() / 2 - 1] + s[s.len() / 2]) / 2.0
-        };
-        (s[0], median, s[s.len() - 1])
-    };
-    let (r, p, m) = (stats(&ratios), stats(&ppo), stats(&moc));
-    let (w, mz) = (stats(&width_ratios), stats(&machinery_ratios));
-    let cpu = (!cpu_ratios.is_empty()).then(|| stats(&cpu_ratios));
-    if let Some(c) = cpu {
+    let (r, p, m) = (
+        ratios.min_median_max(),
+        ppo.min_median_max(),
+        moc.min_median_max(),
+    );
+    if !cpu_ratios.0.is_empty() {
         println!(
-            "CPU time of the training thread (less sensitive to machine load): MOC / PPO min {:.3} median {:.3} max {:.3}",
-            c.0, c.1, c.2
+            "CPU time of the training thread (less sensitive to machine load): MOC / PPO {}",
+            cpu_ratios.show(3)
         );
     }
+    let load_after = load_average();
     println!(
-        "{env}, {env_steps} env steps, {repeats} rounds (rotating order), load {load_before} -> {}: \
-         MOC / PPO min {:.3} median {:.3} max {:.3} (goal <= 1.10); PPO median {:.2} s, MOC median {:.2} s",
-        load(),
-        r.0,
-        r.1,
-        r.2,
+        "{env}, {env_steps} env steps, {repeats} rounds (rotating order), {} -> {}: \
+         MOC / PPO min / median / max {} (goal <= 1.10); PPO median {:.2} s, MOC median {:.2} s",
+        show_load(load_before),
+        show_load(load_after),
+        ratios.show(3),
         p.1,
         m.1
     );
     println!(
-        "of which the agent's wider input ({width} context values, zero-context / PPO): min {:.3} \
-         median {:.3} max {:.3}; MOC's machinery (MOC / zero-context): min {:.3} median {:.3} max {:.3}",
-        w.0, w.1, w.2, mz.0, mz.1, mz.2
+        "of which the agent's wider input ({width} context values, zero-context / PPO): {}; \
+         MOC's machinery (MOC / zero-context): {} (min / median / max)",
+        width_ratios.show(3),
+        machinery_ratios.show(3)
     );
     println!(
         "{}",
@@ -635,17 +628,18 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
             "env": env,
             "env_steps": env_steps,
             "repeats": repeats,
-            "ppo_wall_seconds": ppo,
-            "moc_wall_seconds": moc,
+            "context_width": width,
+            "ppo_wall_seconds": ppo.0,
+            "moc_wall_seconds": moc.0,
             "ratio_min": r.0,
             "ratio_median": r.1,
-            "context_width": width,
-            "zero_context_over_ppo": [w.0, w.1, w.2],
-            "moc_over_zero_context": [mz.0, mz.1, mz.2],
             "ratio_max": r.2,
-            "cpu_ratio_median": cpu.map(|c| c.1),
+            "moc_over_ppo": ratios.json(),
+            "cpu_moc_over_ppo": cpu_ratios.json(),
+            "zero_context_over_ppo": width_ratios.json(),
+            "moc_over_zero_context": machinery_ratios.json(),
             "load_before": load_before,
-            "load_after": load(),
+            "load_after": load_after,
         })
     );
     Ok(())

@@ -491,27 +491,28 @@ pub fn column_sums(x: &[f32], cols: usize, out: &mut [f32]) {
     }
 }
 
-/// `tanh(x)` as a rational minimax approximation (Eigen's `generic_fast_tanh_float`): within a
+/// `tanh(x)` by `moc_api::curriculum::rational_tanh` (Eigen's `generic_fast_tanh_float`) with fused multiply-adds: within a
 /// few ulp of `tanh` on `f32`, saturated beyond `|x| > 7.9`, odd, never above 1 in magnitude, and vectorisable (the
 /// library `tanh` is one call per element and costs 20-30 ns).
 #[inline(always)]
 pub fn fast_tanh(x: f32) -> f32 {
-    const CLAMP: f32 = 7.905_311;
+    use moc_api::curriculum::rational_tanh::{CLAMP, P, Q};
     if x.abs() < 4e-4 {
         return x;
     }
     let x = x.clamp(-CLAMP, CLAMP);
     let x2 = x * x;
-    let mut p = x2.mul_add(-2.760_768_5e-16, 2.000_188e-13);
-    p = x2.mul_add(p, -8.604_672e-11);
-    p = x2.mul_add(p, 5.122_297e-8);
-    p = x2.mul_add(p, 1.485_722_4e-5);
-    p = x2.mul_add(p, 6.372_619_3e-4);
-    p = x2.mul_add(p, 4.893_524_6e-3);
+    // Horner's rule written out (the activation kernels vectorise it as it stands).
+    let mut p = x2.mul_add(P[0], P[1]);
+    p = x2.mul_add(p, P[2]);
+    p = x2.mul_add(p, P[3]);
+    p = x2.mul_add(p, P[4]);
+    p = x2.mul_add(p, P[5]);
+    p = x2.mul_add(p, P[6]);
     p *= x;
-    let mut q = x2.mul_add(1.198_258_4e-6, 1.185_347e-4);
-    q = x2.mul_add(q, 2.268_434_6e-3);
-    q = x2.mul_add(q, 4.893_525e-3);
+    let mut q = x2.mul_add(Q[0], Q[1]);
+    q = x2.mul_add(q, Q[2]);
+    q = x2.mul_add(q, Q[3]);
     p / q
 }
 

@@ -80,6 +80,8 @@ pub struct Generated {
     pub context: Tensor<2>,
     /// `theta_b` of every module, `[G, P_k]`.
     pub thetas: Vec<Tensor<2>>,
+    /// The same `theta_b` as values, `[G * P_k]` row-major.
+    pub theta_values: Vec<Vec<f32>>,
     /// Attention `alpha` of the memory write, `[G, K]`.
     pub attention: Option<Tensor<2>>,
     /// The float generator's tape (with [`ThetaSource::Values`]).
@@ -130,28 +132,25 @@ pub fn generate(
             state_rows.extend_from_slice(&input.state.hyper[k * w..(k + 1) * w]);
         }
     }
-    let (thetas, next_hyper, tape) = match source {
+    let (thetas, theta_values, next_hyper, tape) = match source {
         ThetaSource::Values { params, track } => {
             let (values, next, tape) = generator.thetas_values(params, &rows, &state_rows, g);
             let thetas = values
-                .into_iter()
+                .iter()
                 .map(|v| {
-                    let n = v.len() / g;
-                    let t = tensor2(v, g, n, device);
+                    let t = tensor2(v.clone(), g, v.len() / g, device);
                     if track { t.require_grad() } else { t }
                 })
                 .collect();
-            (thetas, next, Some(tape))
+            (thetas, values, next, Some(tape))
         }
         ThetaSource::Tensors(p) => {
             let i_rows = tensor2(rows, n_mod * g, layout.input_dim(), device);
             let state = generator.state_from_rows(state_rows, n_mod * g, device);
             let (thetas, next) = generator.thetas(p, i_rows, state, g);
-            (
-                thetas,
-                next.map(Generator::state_to_rows).unwrap_or_default(),
-                None,
-            )
+            let values = thetas.iter().map(|t| to_vec(t.clone())).collect();
+            let next = next.map(Generator::state_to_rows).unwrap_or_default();
+            (thetas, values, next, None)
         }
     };
 
@@ -248,6 +247,7 @@ pub fn generate(
         thetas,
         attention,
         tape,
+        theta_values,
         next_hyper,
         next_base_h,
         next_memory,
@@ -272,7 +272,10 @@ impl Generated {
             context: row(&self.context),
             potential: layout
                 .potential
-                .map(|k| row(&self.thetas[k]))
+                .map(|k| {
+                    let p = self.theta_values[k].len() / self.context.dims()[0];
+                    self.theta_values[k][j * p..(j + 1) * p].to_vec()
+                })
                 .unwrap_or_default(),
             attention: self.attention.as_ref().map(row).unwrap_or_default(),
         };

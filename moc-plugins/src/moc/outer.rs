@@ -266,7 +266,7 @@ impl MocCurriculum {
         };
         let base = &self.layout.slots[k].base;
         let p = base.shape.param_count();
-        let theta = to_vec(generated.thetas[k].clone());
+        let theta = &generated.theta_values[k];
         let od = rollout.obs_dim;
         let mut d_theta = vec![0.0; if d_f.is_some() { theta.len() } else { 0 }];
         let (mut y, mut h) = ([0.0f32], vec![0.0; base.shape.hidden]);
