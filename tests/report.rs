@@ -482,6 +482,34 @@ fn point_maze_shows_its_identical_columns_once_and_its_curves_from_zero() {
     }
     assert!(out.join("plots/point-maze-0-ppo-visits.png").exists());
     assert!(out.join("plots/point-maze-1-random-subgoals.png").exists());
+    // Coverage maps: the goals of every seed's last evaluation (3 seeds x 8 episodes), with
+    // the solved ones counted from the runs' own eval-episodes.jsonl.
+    assert!(md.contains("### Coverage"), "{md}");
+    for (t, task) in tasks.iter().enumerate() {
+        for m in ["ppo", "random"] {
+            let solved: usize = (0..3)
+                .map(|seed| {
+                    let id = format!(
+                        "{}__{m}__s{seed}",
+                        moc_host::runner::manifest::sanitize(task)
+                    );
+                    let eps = moc_host::runlog::read_eval_episodes(
+                        &out.join("runs").join(&id).join("eval-episodes.jsonl"),
+                    )
+                    .unwrap();
+                    assert_eq!(eps.len(), 4 * 8, "{id}: evaluations at 0, 1024, 2048, 3072");
+                    eps.iter()
+                        .filter(|e| e.env_steps == 3072 && e.success)
+                        .count()
+                })
+                .sum();
+            let svg =
+                std::fs::read_to_string(out.join(format!("plots/point-maze-{t}-{m}-coverage.svg")))
+                    .unwrap();
+            let want = format!("24 goals of 3 runs, {solved} solved");
+            assert!(svg.contains(&want), "{task} {m}: no `{want}` in the title");
+        }
+    }
     compare_with_rliable(&out.join("report.json"));
 }
 

@@ -458,3 +458,69 @@ fn the_target_task_is_held_for_the_envs_resample_period_also_across_a_resume() {
         assert_eq!(&all[all.len() - tail.len()..], &tail[..], "copy {e}");
     }
 }
+
+/// The rows and the per-episode records of every evaluation.
+#[derive(Default)]
+struct EvalRecord {
+    rows: Vec<EvalRow>,
+    episodes: Vec<Vec<moc_host::train::EvalEpisode>>,
+}
+
+impl TrainObserver for EvalRecord {
+    fn on_eval_episodes(&mut self, episodes: &[moc_host::train::EvalEpisode]) {
+        self.episodes.push(episodes.to_vec());
+    }
+    fn on_eval(&mut self, row: &EvalRow) {
+        self.rows.push(row.clone());
+    }
+    fn show_progress(&self) -> bool {
+        false
+    }
+}
+
+#[test]
+fn every_evaluation_reports_its_episodes_and_they_add_up_to_its_row() {
+    setup();
+    // A wide terminal radius, so some evaluated goals are solved from the start and some not.
+    let spec = RunSpec {
+        env: json!({ "type": "point-nd", "dim": 2, "episode_length": 20, "terminal_eps": 2.5 }),
+        agent: json!({ "type": "ppo", "n_steps": 128, "batch_size": 64, "n_epochs": 1 }),
+        budget: 1024,
+        eval_every: 512,
+        eval_episodes: 8,
+        ..ppo_spec(0, 0)
+    };
+    let mut rec = EvalRecord::default();
+    train(&spec, None, &mut rec).unwrap();
+    assert_eq!(
+        rec.rows.len(),
+        3,
+        "evaluations at 0, 512 and 1024 env steps"
+    );
+    assert_eq!(rec.episodes.len(), rec.rows.len());
+    let (mut solved, mut failed) = (0, 0);
+    for (row, eps) in rec.rows.iter().zip(&rec.episodes) {
+        assert_eq!(eps.len(), 8);
+        let n = eps.len() as f64;
+        let successes = eps.iter().filter(|e| e.success).count();
+        let returns: f64 = eps.iter().map(|e| e.episode_return).sum();
+        let fractional: f64 = eps.iter().map(|e| e.fractional_success as f64).sum();
+        assert_eq!((successes as f64 / n).to_bits(), row.success_rate.to_bits());
+        assert_eq!((returns / n).to_bits(), row.mean_episode_reward.to_bits());
+        assert_eq!((fractional / n).to_bits(), row.fractional_success.to_bits());
+        for (k, e) in eps.iter().enumerate() {
+            assert_eq!((e.episode, e.env_steps), (k, row.env_steps));
+            // Evaluation goals come from the feasible box [-1, 1] x [-5, 5], training goals
+            // from [-5, 5]^2.
+            let g = e.goal.as_ref().expect("point-nd evaluates goals");
+            assert!(g[0].abs() <= 1.0 && g[1].abs() <= 5.0, "{g:?}");
+        }
+        solved += successes;
+        failed += eps.len() - successes;
+    }
+    assert!(solved > 0 && failed > 0, "{solved} solved, {failed} failed");
+    // The same seed evaluates the same goals in the same order.
+    let mut again = EvalRecord::default();
+    train(&spec, None, &mut again).unwrap();
+    assert_eq!(again.episodes, rec.episodes);
+}

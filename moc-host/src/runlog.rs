@@ -2,6 +2,8 @@
 //!
 //! - `metrics.csv`: one row per evaluation. Its one schema is [`EvalRow`], written and read
 //!   with the `csv` crate and serde (columns [`METRICS_COLUMNS`]).
+//! - `eval-episodes.jsonl`: one [`EvalEpisode`] per evaluation episode (its goal, start and
+//!   outcome: the coverage maps).
 //! - `visits.jsonl`: [`VisitLine`]s, sampled from training steps and from episode ends (the
 //!   planned goals, for the subgoal pictures); at most [`MAX_VISIT_LINES`].
 //! - `visits-grid.json`: a [`VisitGrid`], the positions of the drawn bodies at *every* training
@@ -26,10 +28,12 @@ use moc_api::{EnvSpec, Environment, EpisodeOutcome, EpisodePlan, LearnStats, Sta
 use serde::{Deserialize, Serialize};
 use syntaxdot_summary::SummaryWriter;
 
-use crate::train::EvalRow;
+use crate::train::{EvalEpisode, EvalRow};
 
 /// File name of the metrics.
 pub const METRICS_FILE: &str = "metrics.csv";
+/// File name of the evaluation episodes.
+pub const EVAL_EPISODES_FILE: &str = "eval-episodes.jsonl";
 /// File name of the visit samples.
 pub const VISITS_FILE: &str = "visits.jsonl";
 /// File name of the visit grid.
@@ -303,6 +307,9 @@ pub struct LogPosition {
     pub metrics_bytes: u64,
     /// Bytes of `visits.jsonl`.
     pub visits_bytes: u64,
+    /// Bytes of `eval-episodes.jsonl` (0 in checkpoints from before the file).
+    #[serde(default)]
+    pub eval_episodes_bytes: u64,
     /// Lines of `visits.jsonl`.
     pub visit_lines: u64,
     /// Bytes of the TensorBoard events.
@@ -333,6 +340,7 @@ impl Write for SharedFile {
 pub struct RunLog {
     dir: PathBuf,
     metrics: csv::Writer<File>,
+    eval_episodes: BufWriter<File>,
     visits: BufWriter<File>,
     events: SummaryWriter<BufWriter<SharedFile>>,
     events_file: Arc<File>,
@@ -386,6 +394,10 @@ impl RunLog {
             metrics.write_record(METRICS_COLUMNS)?;
             metrics.flush()?;
         }
+        let eval_episodes = BufWriter::new(open_at(
+            &dir.join(EVAL_EPISODES_FILE),
+            resume.map(|p| p.eval_episodes_bytes),
+        )?);
         let visits = BufWriter::new(open_at(
             &dir.join(VISITS_FILE),
             resume.map(|p| p.visits_bytes),
@@ -412,6 +424,7 @@ impl RunLog {
         Ok(Self {
             dir: dir.to_path_buf(),
             metrics,
+            eval_episodes,
             visits,
             events,
             events_file,
@@ -457,6 +470,20 @@ impl RunLog {
             let r = self.events.write_scalar(tag, step, v as f32);
             self.keep(EVENTS_FILE, r);
         }
+    }
+
+    /// Appends an evaluation's episodes to `eval-episodes.jsonl`.
+    pub fn eval_episodes(&mut self, episodes: &[EvalEpisode]) {
+        let mut r = Ok(());
+        for e in episodes {
+            r = serde_json::to_writer(&mut self.eval_episodes, e)
+                .map_err(anyhow::Error::from)
+                .and_then(|()| Ok(self.eval_episodes.write_all(b"\n")?));
+            if r.is_err() {
+                break;
+            }
+        }
+        self.keep(EVAL_EPISODES_FILE, r);
     }
 
     /// Writes an update's statistics to the events: the curriculum's under their own
@@ -566,6 +593,7 @@ impl RunLog {
         }
         let dir = self.dir.display().to_string();
         self.metrics.flush()?;
+        self.eval_episodes.flush()?;
         self.visits.flush()?;
         let sync = |f: &File, name: &str| -> anyhow::Result<u64> {
             f.sync_all()
@@ -575,6 +603,7 @@ impl RunLog {
         Ok(LogPosition {
             metrics_bytes: sync(self.metrics.get_ref(), METRICS_FILE)?,
             visits_bytes: sync(self.visits.get_ref(), VISITS_FILE)?,
+            eval_episodes_bytes: sync(self.eval_episodes.get_ref(), EVAL_EPISODES_FILE)?,
             visit_lines: self.visit_lines,
             events_bytes: sync(&self.events_file, EVENTS_FILE)?,
             episodes: self.episodes,
@@ -618,6 +647,15 @@ pub fn read_metrics(path: &Path) -> anyhow::Result<Vec<EvalRow>> {
 /// Reads `visits.jsonl` (a missing file is no lines); a malformed line is an error naming the
 /// file and the line.
 pub fn read_visits(path: &Path) -> anyhow::Result<Vec<VisitLine>> {
+    read_json_lines(path, "a visit line")
+}
+
+/// Reads a JSON-lines file of `T`s (a missing file is none); a malformed line is an error
+/// naming the file, the line and what it should have been.
+fn read_json_lines<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    what: &str,
+) -> anyhow::Result<Vec<T>> {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
@@ -627,9 +665,15 @@ pub fn read_visits(path: &Path) -> anyhow::Result<Vec<VisitLine>> {
         .enumerate()
         .map(|(i, l)| {
             serde_json::from_str(l)
-                .with_context(|| format!("{}: line {}: not a visit line", path.display(), i + 1))
+                .with_context(|| format!("{}: line {}: not {what}", path.display(), i + 1))
         })
         .collect()
+}
+
+/// Reads `eval-episodes.jsonl` (a missing file is no episodes: runs from before it); a
+/// malformed line is an error naming the file and the line.
+pub fn read_eval_episodes(path: &Path) -> anyhow::Result<Vec<EvalEpisode>> {
+    read_json_lines(path, "an evaluation episode")
 }
 
 /// Reads `visits-grid.json` (`None` when the run has none); a malformed file is an error
@@ -702,6 +746,54 @@ mod tests {
         std::fs::write(&path, "env_steps\n").unwrap();
         let err = RunLog::open(dir.path(), Some(&at), sampling).err().unwrap();
         assert!(format!("{err:#}").contains("lost data"), "{err:#}");
+    }
+
+    fn episode(t: u64, k: usize, success: bool) -> EvalEpisode {
+        EvalEpisode {
+            env_steps: t,
+            episode: k,
+            goal: Some(vec![k as f32 * 0.3, -0.1]),
+            initial_state: None,
+            success,
+            fractional_success: 0.3,
+            episode_return: -1.5 * k as f64,
+        }
+    }
+
+    #[test]
+    fn eval_episodes_round_trip_and_a_resume_cuts_them_back_to_the_checkpoint() {
+        let dir = tempfile::tempdir().unwrap();
+        let sampling = VisitSampling::for_run(100, 1, &fake_spec());
+        let mut log = RunLog::open(dir.path(), None, sampling).unwrap();
+        let first = [episode(10, 0, true), episode(10, 1, false)];
+        log.eval_episodes(&first);
+        let at = log.sync().unwrap();
+        log.eval_episodes(&[episode(20, 0, false)]);
+        log.sync().unwrap();
+        drop(log);
+        let path = dir.path().join(EVAL_EPISODES_FILE);
+        let mut all = first.to_vec();
+        all.push(episode(20, 0, false));
+        assert_eq!(read_eval_episodes(&path).unwrap(), all);
+        // Resumed from the first checkpoint: the second evaluation's episode is gone.
+        let mut log = RunLog::open(dir.path(), Some(&at), sampling).unwrap();
+        log.eval_episodes(&[episode(30, 0, true)]);
+        log.sync().unwrap();
+        let mut want = first.to_vec();
+        want.push(episode(30, 0, true));
+        assert_eq!(read_eval_episodes(&path).unwrap(), want);
+        // A checkpoint from before the file (no field): the file starts empty.
+        let old: LogPosition =
+            serde_json::from_value(serde_json::json!({ "metrics_bytes": 0, "visits_bytes": 0,
+                "visit_lines": 0, "events_bytes": 0, "episodes": 0, "env_steps": 0 }))
+            .unwrap();
+        assert_eq!(old.eval_episodes_bytes, 0);
+        std::fs::write(&path, "{not json\n").unwrap();
+        let err = read_eval_episodes(&path).unwrap_err();
+        assert!(
+            format!("{err:#}").contains("line 1: not an evaluation episode"),
+            "{err:#}"
+        );
     }
 
     fn fake_spec() -> EnvSpec {

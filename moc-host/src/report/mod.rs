@@ -13,6 +13,7 @@
 
 pub mod analysis;
 pub mod claims;
+pub mod coverage;
 pub mod json;
 pub mod plots;
 pub mod results;
@@ -51,6 +52,8 @@ pub struct RunData {
     pub rows: Vec<Row>,
     /// Sampled snapshots.
     pub visits: Vec<VisitLine>,
+    /// The episodes of every evaluation (goal, start, outcome).
+    pub eval_episodes: Vec<crate::train::EvalEpisode>,
     /// Visits of every training step on a grid (envs with a layout).
     pub grid: Option<VisitGrid>,
     /// The env's spec, if written.
@@ -158,6 +161,8 @@ fn read_run(dir: &Path) -> anyhow::Result<RunData> {
     let status = read_status(dir)?;
     let rows = crate::runlog::read_metrics(&dir.join(METRICS_FILE))?;
     let visits = crate::runlog::read_visits(&dir.join(VISITS_FILE))?;
+    let eval_episodes =
+        crate::runlog::read_eval_episodes(&dir.join(crate::runlog::EVAL_EPISODES_FILE))?;
     let grid = crate::runlog::read_visit_grid(&dir.join(VISIT_GRID_FILE))?;
     let ended_at = std::fs::metadata(dir.join(crate::runner::store::STATUS_FILE))
         .and_then(|m| m.modified())
@@ -178,6 +183,7 @@ fn read_run(dir: &Path) -> anyhow::Result<RunData> {
         diagnostic: status.and_then(|s| s.diagnostic),
         rows,
         visits,
+        eval_episodes,
         grid,
         env,
         ended_at,
@@ -260,6 +266,7 @@ pub fn merge_dirs(dirs: &[PathBuf]) -> anyhow::Result<Merged> {
             diagnostic: None,
             rows: vec![],
             visits: vec![],
+            eval_episodes: vec![],
             grid: None,
             env: None,
             ended_at: None,
@@ -524,6 +531,9 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
             &format!("learning curves of {task}"),
             r,
         );
+        let (coverage, errors) = coverage::section(merged, task, &plot_dir, &stem);
+        md.push_str(&coverage);
+        plot_errors.extend(errors);
         let layout = merged
             .runs
             .values()

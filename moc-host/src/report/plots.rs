@@ -2,7 +2,7 @@
 //! curves (IQM over seeds with 95% bootstrap bands, x in k/M env steps), performance profiles
 //! (run-score distributions with bands), state-visitation heat maps of every training step
 //! (first vs last third of the budget, log colour scale with its bar), generated subgoals over
-//! training, and one figure per claim. Every figure has a title, axis labels and a legend or
+//! training, coverage maps (evaluated goals, solved or not), and one figure per claim. Every figure has a title, axis labels and a legend or
 //! colour bar, so it reads without the text around it.
 
 use std::path::Path;
@@ -573,6 +573,94 @@ fn draw_subgoals<DB: DrawingBackend>(
             time_color(i as f64 / (steps - 1) as f64).filled(),
         )
     })))?;
+    Ok(())
+}
+
+/// A goal of an evaluation episode (its first two coordinates) and whether it was solved.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CoveragePoint {
+    /// First goal coordinate.
+    pub x: f64,
+    /// Second goal coordinate.
+    pub y: f64,
+    /// Solved at the episode's last step.
+    pub success: bool,
+}
+
+/// A coverage map: evaluated goals, green discs where solved and red crosses where not, over
+/// the env's layout (or the goals' bounding box, padded, when the env has none).
+pub fn coverage(
+    out: PlotOut,
+    title: &str,
+    layout: Option<&Layout>,
+    points: &[CoveragePoint],
+) -> PlotResult {
+    let (xr, yr) = match layout {
+        Some(l) => ranges(l),
+        None => {
+            let span = |v: &dyn Fn(&CoveragePoint) -> f64| {
+                let (lo, hi) = value_range(None, points.iter().map(v));
+                let pad = ((hi - lo) * 0.05).max(1e-3);
+                lo - pad..hi + pad
+            };
+            (span(&|p| p.x), span(&|p| p.y))
+        }
+    };
+    save!(
+        out,
+        (640, 600),
+        draw_coverage(title, layout, xr.clone(), yr.clone(), points)
+    )
+}
+
+fn draw_coverage<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    layout: Option<&Layout>,
+    xr: std::ops::Range<f64>,
+    yr: std::ops::Range<f64>,
+    points: &[CoveragePoint],
+) -> PlotResult {
+    e(root.fill(&WHITE))?;
+    let root = e(root.titled(title, ("sans-serif", 16)))?;
+    let mut chart = e(ChartBuilder::on(&root)
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(48)
+        .build_cartesian_2d(xr, yr))?;
+    e(chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("goal coordinate 1")
+        .y_desc("goal coordinate 2")
+        .draw())?;
+    let solved = RGBColor(44, 160, 44);
+    let failed = RGBColor(214, 39, 40);
+    e(chart.draw_series(
+        points
+            .iter()
+            .filter(|p| p.success)
+            .map(|p| Circle::new((p.x, p.y), 4, solved.mix(0.8).filled())),
+    ))?
+    .label("solved")
+    .legend(move |(x, y)| Circle::new((x, y), 4, solved.filled()));
+    e(chart.draw_series(
+        points
+            .iter()
+            .filter(|p| !p.success)
+            .map(|p| Cross::new((p.x, p.y), 4, failed.stroke_width(2))),
+    ))?
+    .label("not solved")
+    .legend(move |(x, y)| Cross::new((x, y), 4, failed.stroke_width(2)));
+    if let Some(l) = layout {
+        draw_layout(&mut chart, l)?;
+    }
+    e(chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw())?;
     Ok(())
 }
 

@@ -375,6 +375,10 @@ impl trainer::TrainObserver for RunObserver<'_> {
         false
     }
 
+    fn on_eval_episodes(&mut self, episodes: &[trainer::EvalEpisode]) {
+        self.log.eval_episodes(episodes);
+    }
+
     fn on_eval(&mut self, row: &trainer::EvalRow) {
         self.log.eval(row);
         self.bar.set_position(row.env_steps);

@@ -134,6 +134,9 @@ impl TrainObserver for LogObserver {
     fn on_eval(&mut self, row: &EvalRow) {
         self.0.eval(row);
     }
+    fn on_eval_episodes(&mut self, episodes: &[super::EvalEpisode]) {
+        self.0.eval_episodes(episodes);
+    }
     fn on_update(&mut self, env_steps: u64, stats: &moc_api::LearnStats) {
         self.0.update(env_steps, stats);
     }

@@ -8,7 +8,7 @@ use moc_api::Info;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{EvalRow, Trainer, crossed, first_non_finite, mix, streams};
+use super::{EvalEpisode, EvalRow, Trainer, crossed, first_non_finite, mix, streams};
 
 impl Trainer<'_> {
     /// Whether the update that started at `steps_before` ends with an evaluation: one every
@@ -33,9 +33,13 @@ impl Trainer<'_> {
 
     /// Evaluates now and reports the row.
     pub(super) fn evaluate_now(&mut self) -> anyhow::Result<()> {
-        let mut row = self.evaluate(self.eval_rows.len() as u64)?;
+        let (mut row, mut episodes) = self.evaluate(self.eval_rows.len() as u64)?;
         row.env_steps = self.env_steps;
         row.wall_seconds = self.wall();
+        for e in &mut episodes {
+            e.env_steps = self.env_steps;
+        }
+        self.observer.on_eval_episodes(&episodes);
         self.bar.set_message(format!(
             "eval reward {:.2} success {:.2}",
             row.mean_episode_reward, row.success_rate
@@ -45,14 +49,15 @@ impl Trainer<'_> {
         Ok(())
     }
 
-    /// The `eval_index`-th evaluation (`env_steps` and `wall_seconds` left 0).
-    fn evaluate(&mut self, eval_index: u64) -> anyhow::Result<EvalRow> {
+    /// The `eval_index`-th evaluation and its episodes (`env_steps` and `wall_seconds` left 0).
+    fn evaluate(&mut self, eval_index: u64) -> anyhow::Result<(EvalRow, Vec<EvalEpisode>)> {
         let env = self.eval_env.as_mut();
         let max_len = env.spec().episode_length.saturating_mul(2) + 10;
         let context_dim = self.curriculum.context_dim();
         let (mut ret_sum, mut frac_sum, mut solved) = (0.0f64, 0.0f64, 0usize);
         let base = mix(mix(self.spec.seed, streams::EVALUATION), eval_index);
         let episodes = self.spec.eval_episodes;
+        let mut records = Vec::with_capacity(episodes);
         let where_ = |k: usize, t: usize| format!("evaluation {eval_index}, episode {k}, step {t}");
         for k in 0..episodes {
             // A task of the env's own distribution, and the context the curriculum gives for it.
@@ -111,14 +116,24 @@ impl Trainer<'_> {
             ret_sum += ret;
             frac_sum += info.fractional_success as f64;
             solved += info.success as usize;
+            records.push(EvalEpisode {
+                env_steps: 0,
+                episode: k,
+                goal: task.goal,
+                initial_state: task.initial_state,
+                success: info.success,
+                fractional_success: info.fractional_success,
+                episode_return: ret,
+            });
         }
         let m = episodes.max(1) as f64;
-        Ok(EvalRow {
+        let row = EvalRow {
             env_steps: 0,
             mean_episode_reward: ret_sum / m,
             fractional_success: frac_sum / m,
             success_rate: solved as f64 / m,
             wall_seconds: 0.0,
-        })
+        };
+        Ok((row, records))
     }
 }

@@ -128,6 +128,26 @@ pub struct EvalRow {
     pub wall_seconds: f64,
 }
 
+/// One episode of an evaluation: its task and outcome, for coverage maps over the goal space
+/// (GoalGAN's figures). A line of `eval-episodes.jsonl` ([`crate::runlog`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalEpisode {
+    /// Env steps of training at the evaluation (the [`EvalRow`]'s).
+    pub env_steps: u64,
+    /// The episode's index within its evaluation.
+    pub episode: usize,
+    /// The evaluated task's goal, if the env has goals.
+    pub goal: Option<Vec<f32>>,
+    /// The evaluated task's initial state, if the env sets one.
+    pub initial_state: Option<Vec<f32>>,
+    /// Solved at its last step.
+    pub success: bool,
+    /// Fractional success at its last step.
+    pub fractional_success: f32,
+    /// Episode return (environment reward).
+    pub episode_return: f64,
+}
+
 impl EvalRow {
     /// Equal in everything but `wall_seconds` (bit-identical floats).
     pub fn same_outcome(&self, other: &EvalRow) -> bool {

@@ -3,13 +3,18 @@
 
 use moc_api::{Environment, EpisodeOutcome, EpisodePlan, LearnStats, StateSnapshot, Step};
 
-use super::{Checkpoint, EvalRow, TrainResult};
+use super::{Checkpoint, EvalEpisode, EvalRow, TrainResult};
 
 /// Callbacks of a training run (all optional).
 pub trait TrainObserver {
     /// After each evaluation.
     fn on_eval(&mut self, row: &EvalRow) {
         let _ = row;
+    }
+    /// After each evaluation, before [`TrainObserver::on_eval`]: its episodes, in order
+    /// (their success rate is the row's).
+    fn on_eval_episodes(&mut self, episodes: &[EvalEpisode]) {
+        let _ = episodes;
     }
     /// After each update, with the agent's stats, the curriculum's (prefixed `curriculum/`)
     /// and the trainer's (`env_steps_per_second`, `rejected_tasks`, and `episode_reward`,
