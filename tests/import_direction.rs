@@ -41,7 +41,6 @@ const KNOWN_BACK_EDGES: &[(&str, &str)] = &[
     ("moc-host/src/runner/mod.rs", "report::write_report"),
     ("moc-host/src/train/command.rs", "runlog"),
     ("moc-host/src/train/command.rs", "runner::manifest"),
-    ("moc-api/src/registry.rs", "native::host"),
 ];
 
 fn workspace() -> PathBuf {

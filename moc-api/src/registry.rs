@@ -151,18 +151,77 @@ pub struct PluginInfo {
     pub test_only: bool,
 }
 
-#[cfg(feature = "tensor")]
-pub(crate) struct NativeEntry {
+/// A plugin registered at run time (a native library's: `crate::native::host` registers its
+/// factories here; the registry never calls the loader). The registry keeps its listing, the
+/// function that turns its manifest table into the kind's config, and the loader's own handle.
+pub struct RuntimePlugin {
+    /// Its listing (kind, name, source, ...).
     pub info: PluginInfo,
-    pub factory: crate::native::host::NativeFactory,
+    /// A manifest table `{ type = NAME, fields... }` as the kind's typetag config JSON (the
+    /// plugin checks the fields); [`typed_config`] calls it for this plugin's tables.
+    pub to_config: fn(PluginKind, &serde_json::Value) -> Result<serde_json::Value>,
+    /// Whatever the registering loader needs to create instances (read back with
+    /// [`runtime_handle`]).
+    pub handle: std::sync::Arc<dyn std::any::Any + Send + Sync>,
 }
 
-#[cfg(not(feature = "tensor"))]
-pub(crate) struct NativeEntry {
-    pub info: PluginInfo,
+static RUNTIME: RwLock<Vec<RuntimePlugin>> = RwLock::new(Vec::new());
+
+/// Registers `plugins` all or nothing: an error (`KIND `NAME` is already registered`, naming
+/// the library that holds it) if one's name is compiled in, registered before, or repeated.
+pub fn register_runtime(plugins: Vec<RuntimePlugin>) -> std::result::Result<(), String> {
+    let mut table = RUNTIME.write().unwrap_or_else(|e| e.into_inner());
+    for (i, p) in plugins.iter().enumerate() {
+        let (kind, name) = (p.info.kind, &p.info.name);
+        let builtin = inventory::iter::<Registration>
+            .into_iter()
+            .any(|r| r.kind == kind && r.name == name);
+        let repeated = plugins[..i]
+            .iter()
+            .any(|q| q.info.kind == kind && q.info.name == *name);
+        if builtin || repeated {
+            return Err(format!("{kind} `{name}` is already registered"));
+        }
+        if let Some(other) = table
+            .iter()
+            .find(|n| n.info.kind == kind && n.info.name == *name)
+        {
+            let from = match &other.info.source {
+                PluginSource::Native(p) => p.clone(),
+                PluginSource::Builtin => "the host".into(),
+            };
+            return Err(format!("{kind} `{name}` is already registered (by {from})"));
+        }
+    }
+    table.extend(plugins);
+    Ok(())
 }
 
-pub(crate) static NATIVE: RwLock<Vec<NativeEntry>> = RwLock::new(Vec::new());
+/// The handle that the loader registered with run-time plugin `name` of `kind`.
+pub fn runtime_handle(
+    kind: PluginKind,
+    name: &str,
+) -> Option<std::sync::Arc<dyn std::any::Any + Send + Sync>> {
+    RUNTIME
+        .read()
+        .unwrap_or_else(|e| e.into_inner())
+        .iter()
+        .find(|e| e.info.kind == kind && e.info.name == name)
+        .map(|e| e.handle.clone())
+}
+
+/// The config function of run-time plugin `name` of `kind`, if it is one.
+fn runtime_to_config(
+    kind: PluginKind,
+    name: &str,
+) -> Option<fn(PluginKind, &serde_json::Value) -> Result<serde_json::Value>> {
+    RUNTIME
+        .read()
+        .expect("native registry lock")
+        .iter()
+        .find(|e| e.info.kind == kind && e.info.name == name)
+        .map(|e| e.to_config)
+}
 
 /// Every registered plugin (compiled-in, test fakes included, and native), sorted by kind then
 /// name. `moc plugins` shows those without [`PluginInfo::test_only`].
@@ -179,7 +238,7 @@ pub fn plugins() -> Vec<PluginInfo> {
         })
         .collect();
     out.extend(
-        NATIVE
+        RUNTIME
             .read()
             .expect("native registry lock")
             .iter()
@@ -196,7 +255,7 @@ pub fn names(kind: PluginKind) -> Vec<String> {
         .filter(|r| r.kind == kind)
         .map(|r| r.name.to_string())
         .chain(
-            NATIVE
+            RUNTIME
                 .read()
                 .expect("native registry lock")
                 .iter()
@@ -211,7 +270,7 @@ pub fn names(kind: PluginKind) -> Vec<String> {
 
 /// Whether `name` is a native plugin of `kind`.
 pub fn is_native(kind: PluginKind, name: &str) -> bool {
-    NATIVE
+    RUNTIME
         .read()
         .expect("native registry lock")
         .iter()
@@ -299,11 +358,10 @@ where
             },
         ));
     }
-    #[cfg(feature = "tensor")]
-    if is_native(kind, name) {
-        let tagged = crate::native::host::native_config_json(kind, spec).map_err(|e| {
+    if let Some(to_config) = runtime_to_config(kind, name) {
+        let tagged = to_config(kind, spec).map_err(|e| {
             // The plugin checks its table as a whole: find the field that fails on its own.
-            let field = native_failing_field(kind, name, spec).unwrap_or_default();
+            let field = native_failing_field(kind, name, spec, to_config).unwrap_or_default();
             at(&field, e)
         })?;
         return serde_json::from_value::<Box<T>>(tagged)
@@ -326,16 +384,19 @@ where
     })
 }
 
-#[cfg(feature = "tensor")]
-fn native_failing_field(kind: PluginKind, name: &str, spec: &serde_json::Value) -> Option<String> {
+fn native_failing_field(
+    kind: PluginKind,
+    name: &str,
+    spec: &serde_json::Value,
+    to_config: fn(PluginKind, &serde_json::Value) -> Result<serde_json::Value>,
+) -> Option<String> {
     let fields = spec.as_object()?;
     fields
         .iter()
         .filter(|(k, _)| *k != "type")
         .find_map(|(k, v)| {
             let alone = serde_json::json!({ "type": name, k.as_str(): v });
-            crate::native::host::native_config_json(kind, &alone)
-                .is_err()
+            to_config(kind, &alone).is_err()
                 .then(|| k.clone())
         })
 }
@@ -362,8 +423,33 @@ pub fn config_json<T: ?Sized + Serialize>(config: &T) -> Result<serde_json::Valu
     let json =
         serde_json::to_value(config).map_err(|e| MocError::invalid(format!("config: {e}")))?;
     #[cfg(feature = "tensor")]
-    let json = crate::native::host::flatten_native_config(json);
+    let json = flatten_native_config(json);
     Ok(json)
+}
+
+/// The inverse of the native loader's table -> config step, for display and round trips: a
+/// serialised `native` config `{ type = "native", name = NAME, config = { fields... } }` (a
+/// teacher's `target` beside them) becomes `{ type = NAME, fields... }`; any other JSON is
+/// returned unchanged.
+pub fn flatten_native_config(json: serde_json::Value) -> serde_json::Value {
+    let serde_json::Value::Object(mut m) = json else {
+        return json;
+    };
+    if m.get("type").and_then(|t| t.as_str()) != Some("native") {
+        return serde_json::Value::Object(m);
+    }
+    let (Some(serde_json::Value::String(name)), Some(serde_json::Value::Object(config))) =
+        (m.remove("name"), m.remove("config"))
+    else {
+        return serde_json::Value::Object(m);
+    };
+    let mut out = serde_json::Map::new();
+    out.insert("type".into(), name.into());
+    if let Some(target) = m.remove("target") {
+        out.insert("target".into(), target);
+    }
+    out.extend(config);
+    serde_json::Value::Object(out)
 }
 
 /// Checks every compiled-in registration: one name per kind, a default config that is a table

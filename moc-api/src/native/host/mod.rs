@@ -16,7 +16,7 @@ use super::{
     VERSION_SYMBOL,
 };
 use crate::error::{MocError, Result};
-use crate::registry::{NATIVE, NativeEntry, PluginInfo, PluginKind, PluginSource};
+use crate::registry::{PluginInfo, PluginKind, PluginSource, RuntimePlugin};
 
 pub mod env;
 pub mod module;
@@ -269,74 +269,39 @@ fn load_new(path: &Path, shown: &str) -> Result<Vec<PluginInfo>> {
         }
     }
 
-    let mut entries: Vec<NativeEntry> = Vec::new();
+    let mut entries: Vec<RuntimePlugin> = Vec::new();
+    let entry = |info: PluginInfo, factory: NativeFactory| RuntimePlugin {
+        info,
+        to_config: native_config_json,
+        handle: std::sync::Arc::new(factory),
+    };
     for vt in pending.modules {
         // SAFETY: non-null (checked by the callback) and 'static by contract.
         let (info, f) = module::ModuleFactory::check(unsafe { &*vt }, shown).map_err(fail)?;
-        entries.push(NativeEntry {
-            info,
-            factory: NativeFactory::Module(f),
-        });
+        entries.push(entry(info, NativeFactory::Module(f)));
     }
     for vt in pending.teachers {
         // SAFETY: as above.
         let (info, f) = teacher::TeacherFactory::check(unsafe { &*vt }, shown).map_err(fail)?;
-        entries.push(NativeEntry {
-            info,
-            factory: NativeFactory::Teacher(f),
-        });
+        entries.push(entry(info, NativeFactory::Teacher(f)));
     }
     for vt in pending.envs {
         // SAFETY: as above.
         let (info, f) = env::EnvFactory::check(unsafe { &*vt }, shown).map_err(fail)?;
-        entries.push(NativeEntry {
-            info,
-            factory: NativeFactory::Env(f),
-        });
+        entries.push(entry(info, NativeFactory::Env(f)));
     }
     if entries.is_empty() {
         return Err(fail(format!("`{ENTRY_SYMBOL}` registered nothing")));
     }
-
-    let mut native = NATIVE.write().unwrap_or_else(|e| e.into_inner());
-    for (i, e) in entries.iter().enumerate() {
-        let (kind, name) = (e.info.kind, &e.info.name);
-        let builtin = inventory::iter::<crate::registry::Registration>
-            .into_iter()
-            .any(|r| r.kind == kind && r.name == name);
-        let other = native
-            .iter()
-            .find(|n| n.info.kind == kind && n.info.name == *name);
-        if builtin
-            || entries[..i]
-                .iter()
-                .any(|p| p.info.kind == kind && p.info.name == *name)
-        {
-            return Err(fail(format!("{kind} `{name}` is already registered")));
-        }
-        if let Some(other) = other {
-            let from = match &other.info.source {
-                PluginSource::Native(p) => p.clone(),
-                PluginSource::Builtin => "the host".into(),
-            };
-            return Err(fail(format!(
-                "{kind} `{name}` is already registered (by {from})"
-            )));
-        }
-    }
     let infos = entries.iter().map(|e| e.info.clone()).collect();
-    native.extend(entries);
+    crate::registry::register_runtime(entries).map_err(fail)?;
     Ok(infos)
 }
 
 /// The factory registered as native `name` of `kind`.
 pub(crate) fn factory(kind: PluginKind, name: &str) -> Result<NativeFactory> {
-    NATIVE
-        .read()
-        .unwrap_or_else(|e| e.into_inner())
-        .iter()
-        .find(|e| e.info.kind == kind && e.info.name == name)
-        .map(|e| e.factory.clone())
+    crate::registry::runtime_handle(kind, name)
+        .and_then(|h| h.downcast_ref::<NativeFactory>().cloned())
         .ok_or_else(|| MocError::Unknown {
             kind: kind.to_string(),
             name: name.to_string(),
@@ -385,28 +350,8 @@ pub fn native_config_json(kind: PluginKind, spec: &serde_json::Value) -> Result<
     Ok(serde_json::Value::Object(tagged))
 }
 
-/// The inverse of [`native_config_json`] for display and round trips: a serialised `native`
-/// config becomes `{ type = NAME, fields... }`; any other JSON is returned unchanged.
-pub fn flatten_native_config(json: serde_json::Value) -> serde_json::Value {
-    let serde_json::Value::Object(mut m) = json else {
-        return json;
-    };
-    if m.get("type").and_then(|t| t.as_str()) != Some("native") {
-        return serde_json::Value::Object(m);
-    }
-    let (Some(serde_json::Value::String(name)), Some(serde_json::Value::Object(config))) =
-        (m.remove("name"), m.remove("config"))
-    else {
-        return serde_json::Value::Object(m);
-    };
-    let mut out = serde_json::Map::new();
-    out.insert("type".into(), name.into());
-    if let Some(target) = m.remove("target") {
-        out.insert("target".into(), target);
-    }
-    out.extend(config);
-    serde_json::Value::Object(out)
-}
+/// The inverse of [`native_config_json`] (the registry's, which owns the layout).
+pub use crate::registry::flatten_native_config;
 
 /// Checks a config with a plugin's optional `check_config`.
 pub(crate) fn check_with(
