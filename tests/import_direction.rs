@@ -7,41 +7,40 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-/// moc-host's modules and what each may use: train -> run log -> runner (with its run
-/// directory, `runner::store`) -> slurm; the report reads run logs and run directories; the
-/// commands (envcmd, bench, cli) sit on top.
+/// moc-host's modules and what each may use: train -> run log -> run directory (the plan and
+/// the Slurm record, `rundir`) -> runner (with the runs' status files, `runner::store`) ->
+/// slurm; the report reads run logs and run directories; the commands (envcmd, traincmd,
+/// bench, cli) sit on top.
 const HOST_LAYERS: &[(&str, &[&str])] = &[
     ("fsutil", &[]),
     ("train", &["fsutil"]),
     ("runlog", &["fsutil", "train"]),
-    ("runner", &["fsutil", "train", "runlog"]),
-    ("slurm", &["fsutil", "train", "runlog", "runner"]),
-    ("report", &["fsutil", "train", "runlog", "runner::store"]),
+    ("rundir", &["fsutil", "train"]),
+    ("runner", &["fsutil", "train", "runlog", "rundir"]),
+    ("slurm", &["fsutil", "train", "runlog", "rundir", "runner"]),
+    (
+        "report",
+        &["fsutil", "train", "runlog", "rundir", "runner::store"],
+    ),
     ("envcmd", &["fsutil", "train"]),
+    ("traincmd", &["fsutil", "train", "runlog", "runner"]),
     (
         "bench",
-        &["fsutil", "train", "runlog", "runner", "report", "envcmd"],
+        &[
+            "fsutil", "train", "runlog", "rundir", "runner", "report", "envcmd",
+        ],
     ),
     (
         "cli",
         &[
-            "fsutil", "train", "runlog", "runner", "slurm", "report", "envcmd", "bench",
+            "fsutil", "train", "runlog", "rundir", "runner", "slurm", "report", "envcmd",
+            "traincmd", "bench",
         ],
     ),
 ];
 
 /// Back edges that issue 22 ("a one-way host") still has to remove: `(file, used path)`.
-const KNOWN_BACK_EDGES: &[(&str, &str)] = &[
-    ("moc-host/src/bench.rs", "cli::BenchArgs"),
-    ("moc-host/src/report/mod.rs", "runner::manifest"),
-    ("moc-host/src/report/mod.rs", "slurm::status"),
-    ("moc-host/src/report/results.rs", "runner::manifest"),
-    ("moc-host/src/runner/manifest.rs", "slurm::Directive"),
-    ("moc-host/src/runner/manifest.rs", "slurm::parse_table"),
-    ("moc-host/src/runner/mod.rs", "report::write_report"),
-    ("moc-host/src/train/command.rs", "runlog"),
-    ("moc-host/src/train/command.rs", "runner::manifest"),
-];
+const KNOWN_BACK_EDGES: &[(&str, &str)] = &[("moc-host/src/bench.rs", "cli::BenchArgs")];
 
 fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -182,4 +181,7 @@ fn the_checker_reads_paths_groups_and_skips_macros_and_comments() {
     assert!(allowed(HOST_LAYERS, "report", "runner::store"));
     assert!(!allowed(HOST_LAYERS, "report", "runner::manifest"));
     assert!(allowed(HOST_LAYERS, "slurm", "runner::manifest"));
+    assert!(allowed(HOST_LAYERS, "report", "rundir::plan"));
+    assert!(!allowed(HOST_LAYERS, "rundir", "runner::manifest"));
+    assert!(!allowed(HOST_LAYERS, "train", "traincmd"));
 }

@@ -396,8 +396,7 @@ fn native_failing_field(
         .filter(|(k, _)| *k != "type")
         .find_map(|(k, v)| {
             let alone = serde_json::json!({ "type": name, k.as_str(): v });
-            to_config(kind, &alone).is_err()
-                .then(|| k.clone())
+            to_config(kind, &alone).is_err().then(|| k.clone())
         })
 }
 

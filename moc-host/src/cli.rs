@@ -199,6 +199,13 @@ pub struct RunArgs {
     /// Do not write the report (a Slurm array task: `moc slurm` reports once after the array).
     #[arg(long)]
     pub no_report: bool,
+    /// Run only these tasks (comma-separated labels); the runs go into the sweep's layout, so
+    /// parts run separately and `moc report DIR` sees their union.
+    #[arg(long, value_name = "A,B")]
+    pub tasks: Option<String>,
+    /// Run only these methods (comma-separated names; `NAME/pK` for one sweep point).
+    #[arg(long, value_name = "X,Y")]
+    pub methods: Option<String>,
 }
 
 /// `moc report ...`.
@@ -388,7 +395,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
 /// `env_steps_per_second`, `mean_reward_last20`, `success_rate_last20` (over the last 20
 /// training episodes).
 fn train(args: TrainArgs) -> anyhow::Result<()> {
-    let summary = crate::train::command::run_train(&crate::train::command::TrainOptions {
+    let summary = crate::traincmd::run_train(&crate::traincmd::TrainOptions {
         env: args.env,
         agent: args.agent,
         curriculum: args.curriculum,
@@ -479,16 +486,25 @@ fn run_manifest(args: &RunArgs) -> anyhow::Result<ExitCode> {
         .as_deref()
         .map(crate::runner::parse_shard)
         .transpose()?;
-    let result = crate::runner::run_manifest(&crate::runner::RunRequest {
+    let list = |flag: &str, s: &Option<String>| {
+        s.as_deref()
+            .map(|s| crate::runner::parse_list(flag, s))
+            .transpose()
+    };
+    let request = crate::runner::RunRequest {
         manifest: args.manifest.clone(),
         out: args.out.clone(),
         jobs: args.jobs,
         shard,
         resume: args.resume,
-        no_report: args.no_report,
-    })?;
+        selection: crate::runner::Selection {
+            tasks: list("--tasks", &args.tasks)?,
+            methods: list("--methods", &args.methods)?,
+        },
+    };
+    let (result, report) = run_then_report(&request, args.no_report)?;
     let summary = result.summary;
-    let report = match result.report {
+    let report = match report {
         Some(path) => path.display().to_string(),
         None => "not written (--no-report)".to_string(),
     };
@@ -509,6 +525,22 @@ fn run_manifest(args: &RunArgs) -> anyhow::Result<ExitCode> {
         eprintln!("moc:   {id}: {why}");
     }
     Ok(ExitCode::from(EXIT_RUNS_FAILED))
+}
+
+/// `moc run` for the command layers (this CLI, moc-py): the sweep
+/// ([`crate::runner::run_manifest`]), then the report of its output directory unless
+/// `no_report`; returns the sweep's result and the report's path.
+pub fn run_then_report(
+    request: &crate::runner::RunRequest,
+    no_report: bool,
+) -> anyhow::Result<(crate::runner::RunResult, Option<PathBuf>)> {
+    let result = crate::runner::run_manifest(request)?;
+    if no_report {
+        return Ok((result, None));
+    }
+    crate::report::write_report(&result.out, &[])?;
+    let report = result.out.join("report.md");
+    Ok((result, Some(report)))
 }
 
 fn slurm_command(args: SlurmArgs, plugins: Vec<PathBuf>) -> anyhow::Result<()> {

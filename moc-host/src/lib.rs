@@ -8,10 +8,12 @@ pub mod envcmd;
 pub mod fsutil;
 pub mod render;
 pub mod report;
+pub mod rundir;
 pub mod runlog;
 pub mod runner;
 pub mod slurm;
 pub mod train;
+pub mod traincmd;
 
 /// Force-links the built-in plugin crates so their registrations exist in this binary.
 pub fn link_builtin_plugins() {

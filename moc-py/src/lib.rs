@@ -830,14 +830,14 @@ fn run(
             jobs,
             shard,
             resume,
-            no_report,
+            ..Default::default()
         };
-        let r = py
-            .detach(|| moc_host::runner::run_manifest(&request))
+        let (r, report) = py
+            .detach(|| moc_host::cli::run_then_report(&request, no_report))
             .map_err(host_err)?;
         Ok((
             r.out.display().to_string(),
-            r.report.map(|p| p.display().to_string()),
+            report.map(|p| p.display().to_string()),
             r.summary.done,
             r.summary.skipped,
             r.summary.failed,

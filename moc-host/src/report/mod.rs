@@ -31,8 +31,8 @@ use moc_api::EnvSpec;
 use self::analysis::{Analysis, Settings};
 use self::claims::Metric;
 use self::plots::PlotOut;
+use crate::rundir::plan::{Expanded, RunPlan, sanitize};
 use crate::runlog::{METRICS_FILE, VISIT_GRID_FILE, VISITS_FILE, VisitGrid, VisitKind, VisitLine};
-use crate::runner::manifest::{Expanded, RunPlan};
 use crate::runner::store::{RunState, read_status};
 
 /// One evaluation row of `metrics.csv` (the one schema, see [`crate::runlog`]).
@@ -500,7 +500,7 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
         if !points.is_empty() {
             let _ = writeln!(md, "Sweep points:\n\n{}\n", points.join("\n"));
         }
-        let stem = crate::runner::manifest::sanitize(task);
+        let stem = sanitize(task);
         let (d, name) = out(&format!("{stem}-curves"));
         let r = plots::curves(
             PlotOut {
@@ -535,7 +535,7 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
         let mut no_grid = vec![];
         for m in &sweep.methods {
             let runs = analysis::finished(merged, task, m);
-            let mstem = crate::runner::manifest::sanitize(m);
+            let mstem = sanitize(m);
             let mut sum: Option<VisitGrid> = None;
             for r in &runs {
                 match (&mut sum, &r.grid) {
@@ -657,7 +657,7 @@ pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Resul
         md.push('\n');
     }
     // A sweep run by `moc slurm`: which array task left which runs unfinished, and how it ended.
-    let tasks = crate::slurm::status::task_problems(
+    let tasks = crate::rundir::submissions::task_problems(
         dir,
         merged
             .runs

@@ -243,7 +243,7 @@ pub fn figures_dir(page: &Path) -> PathBuf {
 }
 
 fn file_stem(s: &str) -> String {
-    crate::runner::manifest::sanitize(s)
+    crate::rundir::plan::sanitize(s)
 }
 
 /// Facts about where the numbers were made.

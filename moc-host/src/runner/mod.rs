@@ -93,8 +93,77 @@ pub struct RunRequest {
     pub shard: Option<(usize, usize)>,
     /// Continue runs that already have a directory (see [`RunOptions::resume`]).
     pub resume: bool,
-    /// Do not write the report (a Slurm array task reports once after the array).
-    pub no_report: bool,
+    /// Only these tasks and methods (`moc run --tasks/--methods`).
+    pub selection: Selection,
+}
+
+/// A part of a sweep (`moc run --tasks A,B --methods X,Y`): its runs go into the same
+/// output directory layout as the whole sweep's, so parts run separately and a later report
+/// on the directory sees their union. `None` selects everything.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Selection {
+    /// Task labels.
+    pub tasks: Option<Vec<String>>,
+    /// Method names: a manifest method (all its sweep points) or one point (`NAME/pK`).
+    pub methods: Option<Vec<String>>,
+}
+
+impl Selection {
+    /// Checks every name against `sweep`: an unknown one is a one-line error naming the flag
+    /// and the valid names.
+    pub fn check(&self, sweep: &manifest::Expanded) -> anyhow::Result<()> {
+        let methods = manifest_methods(sweep);
+        for (flag, given, valid) in [
+            ("--tasks", &self.tasks, &sweep.tasks),
+            ("--methods", &self.methods, &methods),
+        ] {
+            for name in given.iter().flatten() {
+                let known =
+                    valid.contains(name) || (flag == "--methods" && sweep.methods.contains(name));
+                anyhow::ensure!(
+                    known,
+                    "{flag}: no {} `{name}` in sweep `{}` (valid: {})",
+                    if flag == "--tasks" { "task" } else { "method" },
+                    sweep.name,
+                    valid.join(", ")
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether `plan` is in the selection.
+    pub fn contains(&self, plan: &RunPlan) -> bool {
+        let base = plan.method.split('/').next().unwrap_or(&plan.method);
+        self.tasks.as_ref().is_none_or(|t| t.contains(&plan.task))
+            && self
+                .methods
+                .as_ref()
+                .is_none_or(|m| m.iter().any(|n| *n == plan.method || n == base))
+    }
+}
+
+/// The manifest's method names (a swept method's points `NAME/pK` as `NAME`), in order.
+fn manifest_methods(sweep: &manifest::Expanded) -> Vec<String> {
+    let mut names: Vec<String> = Vec::new();
+    for m in &sweep.methods {
+        let base = m.split('/').next().unwrap_or(m).to_string();
+        if !names.contains(&base) {
+            names.push(base);
+        }
+    }
+    names
+}
+
+/// Splits a comma-separated list flag (`--tasks a,b`) into its names; empty names are an
+/// error naming the flag.
+pub fn parse_list(flag: &str, s: &str) -> anyhow::Result<Vec<String>> {
+    let names: Vec<String> = s.split(',').map(|n| n.trim().to_string()).collect();
+    anyhow::ensure!(
+        names.iter().all(|n| !n.is_empty()),
+        "{flag} {s:?}: expected comma-separated names (e.g. {flag} a,b)"
+    );
+    Ok(names)
 }
 
 /// What [`run_manifest`] did.
@@ -102,15 +171,13 @@ pub struct RunRequest {
 pub struct RunResult {
     /// The output directory.
     pub out: PathBuf,
-    /// The report written there (`None` with `no_report`).
-    pub report: Option<PathBuf>,
     /// Runs done, skipped and failed.
     pub summary: SweepSummary,
 }
 
-/// `moc run` as a library call: validates the manifest (nothing written on an error), runs
-/// (this shard of) the sweep into the output directory, then writes the report unless
-/// `no_report`.
+/// `moc run` as a library call: validates the manifest and the selection (nothing written on
+/// an error) and runs (this shard of) the selected runs into the output directory. The
+/// report is the caller's next step (`crate::cli::run_then_report`).
 pub fn run_manifest(request: &RunRequest) -> anyhow::Result<RunResult> {
     let (file, text, base) = match &request.manifest {
         Some(p) => {
@@ -137,6 +204,7 @@ pub fn run_manifest(request: &RunRequest) -> anyhow::Result<RunResult> {
         anyhow::bail!("--jobs 0: need at least one parallel run");
     }
     let prepared = prepare(&file, &text, &base)?;
+    request.selection.check(&prepared.expanded)?;
     let out = request.out.clone().unwrap_or_else(|| {
         PathBuf::from("moc-runs").join(manifest::sanitize(&prepared.manifest.name))
     });
@@ -145,7 +213,7 @@ pub fn run_manifest(request: &RunRequest) -> anyhow::Result<RunResult> {
             .map(|n| n.get())
             .unwrap_or(1)
     });
-    let summary = run_sweep(
+    let summary = run_selected(
         &prepared,
         &out,
         &RunOptions {
@@ -153,18 +221,9 @@ pub fn run_manifest(request: &RunRequest) -> anyhow::Result<RunResult> {
             shard: request.shard,
             resume: request.resume,
         },
+        &request.selection,
     )?;
-    let report = if request.no_report {
-        None
-    } else {
-        crate::report::write_report(&out, &[])?;
-        Some(out.join("report.md"))
-    };
-    Ok(RunResult {
-        out,
-        report,
-        summary,
-    })
+    Ok(RunResult { out, summary })
 }
 
 enum Outcome {
@@ -177,13 +236,26 @@ enum Outcome {
 /// holding another sweep is refused, and without `resume` so is one where a selected run
 /// already started.
 pub fn run_sweep(p: &Prepared, out: &Path, opts: &RunOptions) -> anyhow::Result<SweepSummary> {
+    run_selected(p, out, opts, &Selection::default())
+}
+
+/// [`run_sweep`] of the runs in `selection` only (checked with [`Selection::check`]); the
+/// directory's `sweep.json` is the whole sweep's, as for every part.
+pub fn run_selected(
+    p: &Prepared,
+    out: &Path,
+    opts: &RunOptions,
+    selection: &Selection,
+) -> anyhow::Result<SweepSummary> {
     anyhow::ensure!(opts.jobs > 0, "--jobs 0: need at least one parallel run");
+    selection.check(&p.expanded)?;
     check_out_dir(p, out)?;
     let selected: Vec<&RunPlan> = p
         .expanded
         .runs
         .iter()
         .filter(|r| opts.shard.is_none_or(|(i, n)| r.index % n == i))
+        .filter(|r| selection.contains(r))
         .collect();
     let runs_dir = out.join("runs");
     if !opts.resume {

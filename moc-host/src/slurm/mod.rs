@@ -15,10 +15,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::Context;
-use serde::{Deserialize, Serialize};
 
+pub use crate::rundir::submissions::{
+    Submission, read_submissions, slurm_dir, submissions_path, task_of,
+};
+pub use crate::runner::manifest::{Directive, parse_table};
 use crate::runner::{self, Prepared};
-pub use script::{Directive, ScriptInput, parse_table};
+pub use script::ScriptInput;
 
 /// What `moc slurm MANIFEST` is asked to do.
 #[derive(Clone, Debug)]
@@ -43,21 +46,6 @@ pub struct SubmitOptions {
     pub dry_run: bool,
 }
 
-/// One submission, as recorded in `DIR/slurm/submissions.json`.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Submission {
-    /// Job id of the array.
-    pub array_job: String,
-    /// Job id of the report job.
-    pub report_job: String,
-    /// Number of shards `N` of `--shard i/N`.
-    pub shards: usize,
-    /// The array's indices (shards) submitted.
-    pub tasks: Vec<usize>,
-    /// Whether it was a `--resume` submission.
-    pub resume: bool,
-}
-
 /// The result of [`submit`].
 #[derive(Debug)]
 pub enum SubmitOutcome {
@@ -80,34 +68,6 @@ pub enum SubmitOutcome {
         /// Runs of the sweep.
         runs: usize,
     },
-}
-
-/// `DIR/slurm/`.
-pub fn slurm_dir(out: &Path) -> PathBuf {
-    out.join("slurm")
-}
-
-fn submissions_path(out: &Path) -> PathBuf {
-    slurm_dir(out).join("submissions.json")
-}
-
-/// The submissions recorded in `DIR/slurm/submissions.json`, oldest first (none if absent).
-pub fn read_submissions(out: &Path) -> anyhow::Result<Vec<Submission>> {
-    let path = submissions_path(out);
-    match std::fs::read_to_string(&path) {
-        Ok(text) => serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a list of submissions", path.display())),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
-        Err(e) => Err(e).with_context(|| format!("{}: cannot read", path.display())),
-    }
-}
-
-/// The latest submission that runs sweep run `index`, and its array index there.
-pub fn task_of(submissions: &[Submission], index: usize) -> Option<(&Submission, usize)> {
-    submissions.iter().rev().find_map(|s| {
-        let task = index % s.shards;
-        s.tasks.contains(&task).then_some((s, task))
-    })
 }
 
 /// Reads and validates the manifest like `moc run` (the same one-line errors).

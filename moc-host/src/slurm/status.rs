@@ -3,16 +3,16 @@
 //! task that ended, how it ended (its log). Used by `moc slurm status` and by the report's
 //! list of array tasks that left runs unfinished.
 
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::Context;
 
-use super::script::{self, EXIT_MARK, SIGTERM_MARK};
-use super::{Submission, read_submissions, task_of};
-use crate::runner::manifest::{Expanded, RunPlan};
+use super::script;
+use crate::rundir::plan::Expanded;
+use crate::rundir::submissions::{Submission, read_submissions, task_of};
+pub use crate::rundir::submissions::{TaskProblem, task_ending, task_problems};
 
 /// One line of `squeue`: a job, or one task of an array job.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -80,82 +80,6 @@ pub fn query_queue() -> anyhow::Result<Option<Vec<QueueEntry>>> {
         anyhow::bail!("squeue failed ({}): {why}", output.status);
     }
     Ok(Some(parse_queue(&String::from_utf8_lossy(&output.stdout))))
-}
-
-/// How an array task ended, from its log: the exit status (or SIGTERM, or none: killed or
-/// still running) and the last error line (Slurm's `slurmstepd: error: *** ... CANCELLED ...`
-/// first, then moc's `moc: error: ...`).
-pub fn task_ending(log: &Path) -> String {
-    let Ok(text) = std::fs::read_to_string(log) else {
-        return format!("no log {} (the task never started)", log.display());
-    };
-    let last = |pred: &dyn Fn(&str) -> bool| text.lines().rev().find(|l| pred(l)).map(str::trim);
-    let how = if let Some(l) = last(&|l| l.starts_with(EXIT_MARK)) {
-        match l.trim_start_matches(EXIT_MARK) {
-            // moc's own SIGTERM exit: the signal reached moc before the script's trap ran.
-            "143" => "terminated by SIGTERM".to_string(),
-            code => format!("exit status {code}"),
-        }
-    } else if last(&|l| l.starts_with(SIGTERM_MARK)).is_some() {
-        "terminated by SIGTERM".to_string()
-    } else {
-        "no exit status (killed, or still running)".to_string()
-    };
-    let error = last(&|l| l.contains("slurmstepd") && l.contains("error"))
-        .or_else(|| last(&|l| l.starts_with("moc: error:")))
-        .or_else(|| last(&|l| l.contains("oom-kill") || l.contains("Killed")));
-    match error {
-        Some(e) => format!("{how}: {e}"),
-        None => how,
-    }
-}
-
-/// An array task that holds runs which are not done.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct TaskProblem {
-    /// `JOB_TASK`.
-    pub task: String,
-    /// Its runs that are not done: `(id, state)`.
-    pub runs: Vec<(String, String)>,
-    /// How the task ended ([`task_ending`]).
-    pub ending: String,
-    /// Its log.
-    pub log: PathBuf,
-}
-
-/// The array tasks of `out`'s submissions that hold runs not done (`runs`: plan and state),
-/// in task order; empty without submissions.
-pub fn task_problems<'a>(
-    out: &Path,
-    runs: impl IntoIterator<Item = (&'a RunPlan, &'a str)>,
-) -> anyhow::Result<Vec<TaskProblem>> {
-    let submissions = read_submissions(out)?;
-    let mut by_task: BTreeMap<(u64, String, usize), Vec<(String, String)>> = BTreeMap::new();
-    for (plan, state) in runs {
-        if state == "done" {
-            continue;
-        }
-        if let Some((s, task)) = task_of(&submissions, plan.index) {
-            let order = s.array_job.parse().unwrap_or(u64::MAX);
-            by_task
-                .entry((order, s.array_job.clone(), task))
-                .or_default()
-                .push((plan.id.clone(), state.to_string()));
-        }
-    }
-    Ok(by_task
-        .into_iter()
-        .map(|((_, job, task), mut runs)| {
-            runs.sort();
-            let log = script::task_log(out, &job, task);
-            TaskProblem {
-                task: format!("{job}_{task}"),
-                runs,
-                ending: task_ending(&log),
-                log,
-            }
-        })
-        .collect())
 }
 
 /// Where one run stands.

@@ -15,7 +15,7 @@
 //!    copy's running episode (so a checkpoint never changes training, and a resumed run is the
 //!    uninterrupted one).
 //!
-//! [`setup`] builds the parts (also for manifest validation); [`command`] is `moc train`.
+//! [`setup`] builds the parts (also for manifest validation); `moc train` is `crate::traincmd`.
 //!
 //! Determinism: every random draw comes from ChaCha RNGs seeded from [`RunSpec::seed`]
 //! (agent, curriculum, reset seeds, target tasks, evaluation seeds), so the same spec gives
@@ -23,7 +23,6 @@
 //! with or without checkpoints, interrupted and resumed or not.
 
 mod checkpoint;
-pub mod command;
 mod curricula;
 mod evaluate;
 mod observer;

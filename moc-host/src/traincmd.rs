@@ -1,4 +1,5 @@
-//! `moc train`: one run from a few options, the single-run form of a manifest.
+//! `moc train`: one run from a few options, the single-run form of a manifest. A command
+//! layer (like `envcmd`): it assembles the trainer, the run log and the manifest's env check.
 
 use std::path::PathBuf;
 
@@ -6,8 +7,8 @@ use anyhow::Context;
 use moc_api::registry::{PluginKind, typed_config};
 use moc_api::{AgentConfig, Environment, EpisodeOutcome, EpisodePlan, StateSnapshot, Step};
 
-use super::{EvalRow, RunSpec, TrainObserver, TrainSummary, train};
 use crate::runlog::{RunLog, VisitSampling};
+use crate::train::{EvalRow, RunSpec, TrainObserver, TrainSummary, train};
 
 /// What `moc train` runs.
 #[derive(Clone, Debug, Default, PartialEq)]
