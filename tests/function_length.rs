@@ -12,16 +12,9 @@ const MAX_LINES: usize = 100;
 
 /// Functions still over [`MAX_LINES`]: `(file, function)`.
 const KNOWN_LONG: &[(&str, &str)] = &[
-    ("moc-api/src/testkit/agent.rs", "check_agent"),
-    ("moc-api/src/testkit/env.rs", "check_tasks"),
-    ("moc-api/src/testkit/teacher.rs", "check_teacher"),
     ("moc-host/src/bench.rs", "bench_moc_overhead"),
     ("moc-host/src/bench.rs", "bench_ppo"),
-    ("moc-host/src/envcmd.rs", "trace"),
-    ("moc-host/src/report/json.rs", "to_json"),
-    ("moc-host/src/report/mod.rs", "render"),
     ("moc-host/src/report/results.rs", "write_results"),
-    ("moc-host/src/slurm/mod.rs", "submit"),
     ("moc-plugins/src/moc/generation.rs", "generate"),
 ];
 

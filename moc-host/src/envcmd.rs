@@ -165,7 +165,7 @@ pub struct TraceRequest {
 /// for, at most [`MAX_REJECTIONS`] times; a finished episode is observed with its outcome
 /// (return summed in `f32`).
 pub fn trace(request: &TraceRequest, out: &mut dyn std::io::Write) -> anyhow::Result<()> {
-    use moc_api::{EpisodeOutcome, TeacherConfig, TeacherInit};
+    use moc_api::EpisodeOutcome;
     let config = moc_api::registry::typed_config::<dyn EnvConfig>(PluginKind::Env, &request.env)?;
     let mut env = config.build()?;
     let spec = env.spec().clone();
@@ -175,18 +175,7 @@ pub fn trace(request: &TraceRequest, out: &mut dyn std::io::Write) -> anyhow::Re
         spec.name
     );
     let mut teacher = match &request.teacher {
-        Some(t) => {
-            let tc = moc_api::registry::typed_config::<dyn TeacherConfig>(PluginKind::Teacher, t)?;
-            let feasible_task = env.evaluation_task(&mut ChaCha8Rng::seed_from_u64(
-                crate::train::mix(request.teacher_seed, 6),
-            ));
-            Some(tc.build(&TeacherInit {
-                env: spec.clone(),
-                seed: request.teacher_seed,
-                feasible_task,
-                feasible_goals: env.feasible_goals(),
-            })?)
-        }
+        Some(t) => Some(trace_teacher(t, request.teacher_seed, env.as_ref())?),
         None => None,
     };
     let mut seeds = ChaCha8Rng::seed_from_u64(request.seed);
@@ -200,23 +189,8 @@ pub fn trace(request: &TraceRequest, out: &mut dyn std::io::Write) -> anyhow::Re
             episode_seed = seeds.next_u64();
         }
         first = false;
-        let mut rejected = vec![];
-        let (task, obs) = loop {
-            let task = match teacher.as_mut() {
-                Some(t) if rejected.len() < MAX_REJECTIONS => t.try_propose()?,
-                _ => TaskSpec::default(),
-            };
-            match env.reset(episode_seed, &task) {
-                Ok(obs) => break (task, obs),
-                Err(e) if teacher.is_some() && task != TaskSpec::default() => {
-                    if let Some(t) = teacher.as_mut() {
-                        t.task_rejected(&task);
-                    }
-                    rejected.push(json!({ "task": task_json(&task), "error": e.to_string() }));
-                }
-                Err(e) => return Err(e.into()),
-            }
-        };
+        let (task, obs, rejected) =
+            reset_traced(env.as_mut(), teacher.as_deref_mut(), episode_seed)?;
         let line = json!({
             "event": "reset", "seed": episode_seed, "task": task_json(&task),
             "rejected": rejected, "obs": f32_hex(&obs),
@@ -270,6 +244,52 @@ pub fn trace(request: &TraceRequest, out: &mut dyn std::io::Write) -> anyhow::Re
         }
     }
     Ok(())
+}
+
+/// The teacher of a trace, built as the trainer builds it (its feasible task drawn from
+/// `mix(seed, 6)`).
+fn trace_teacher(
+    config: &Value,
+    seed: u64,
+    env: &dyn moc_api::Environment,
+) -> anyhow::Result<Box<dyn moc_api::Teacher>> {
+    use moc_api::{TeacherConfig, TeacherInit};
+    let tc = moc_api::registry::typed_config::<dyn TeacherConfig>(PluginKind::Teacher, config)?;
+    let feasible_task =
+        env.evaluation_task(&mut ChaCha8Rng::seed_from_u64(crate::train::mix(seed, 6)));
+    Ok(tc.build(&TeacherInit {
+        env: env.spec().clone(),
+        seed,
+        feasible_task,
+        feasible_goals: env.feasible_goals(),
+    })?)
+}
+
+/// Resets `env` with seed `seed` on the teacher's proposal (the default task without a
+/// teacher, or after [`MAX_REJECTIONS`] rejected proposals): the task, the observation and
+/// the rejected proposals with their errors.
+fn reset_traced(
+    env: &mut dyn moc_api::Environment,
+    mut teacher: Option<&mut (dyn moc_api::Teacher + 'static)>,
+    seed: u64,
+) -> anyhow::Result<(TaskSpec, Vec<f32>, Vec<Value>)> {
+    let mut rejected = vec![];
+    loop {
+        let task = match teacher.as_deref_mut() {
+            Some(t) if rejected.len() < MAX_REJECTIONS => t.try_propose()?,
+            _ => TaskSpec::default(),
+        };
+        match env.reset(seed, &task) {
+            Ok(obs) => return Ok((task, obs, rejected)),
+            Err(e) if teacher.is_some() && task != TaskSpec::default() => {
+                if let Some(t) = teacher.as_deref_mut() {
+                    t.task_rejected(&task);
+                }
+                rejected.push(json!({ "task": task_json(&task), "error": e.to_string() }));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
 }
 
 /// `moc env trace`: parses the JSON arguments (errors name the option) and traces to stdout.

@@ -42,15 +42,13 @@ enum Command {
 
 /// The task registered as `name`; the error lists the TriFinger names.
 pub fn task_named(name: &str) -> Result<Task> {
-    Task::ALL
-        .into_iter()
-        .find(|t| t.name() == name)
-        .ok_or_else(|| {
-            MocError::invalid(format!(
-                "unknown TriFinger env `{name}` (one of: {})",
-                Task::ALL.map(|t| t.name()).join(", ")
-            ))
-        })
+    Task::named(name).ok_or_else(|| {
+        let names: Vec<&str> = Task::all().into_iter().map(Task::name).collect();
+        MocError::invalid(format!(
+            "unknown TriFinger env `{name}` (one of: {})",
+            names.join(", ")
+        ))
+    })
 }
 
 fn state_json(env: &TriFinger, obs: &[f32]) -> Value {

@@ -27,15 +27,16 @@ use moc_api::env::{Layout, SnapshotRole};
 use moc_api::rand::{Rng, RngCore, SeedableRng};
 use moc_api::rand_chacha::ChaCha8Rng;
 use moc_api::{
-    BoxSpace, EnvConfig, EnvSpec, Environment, Info, MocError, Result, StateSnapshot, Step,
-    TaskSpec,
+    BoxSpace, EnvSpec, Environment, Info, MocError, Result, StateSnapshot, Step, TaskSpec,
 };
 use obs::ObsWriter;
 use rapier3d::prelude::{Rotation, Vector};
 use serde::{Deserialize, Serialize};
 use sim::{BlockInit, Sim, SimParams};
 pub use task::{BLOCK_HALF, GoalShape, Task, from_cylindrical};
-pub use tasks::TaskRules;
+pub use tasks::{
+    PickAndPlaceConfig, PickingConfig, PushingConfig, ReachingConfig, Stacking2Config, TaskRules,
+};
 
 /// Which defaults the unset fields of a [`TriFingerConfig`] take.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -187,55 +188,6 @@ impl TriFingerConfig {
         })
     }
 }
-
-macro_rules! trifinger_task {
-    ($config:ident, $name:literal, $task:expr, $doc:literal) => {
-        #[doc = $doc]
-        #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-        #[serde(transparent)]
-        pub struct $config(pub TriFingerConfig);
-
-        #[typetag::serde(name = $name)]
-        impl EnvConfig for $config {
-            fn build(&self) -> Result<Box<dyn Environment>> {
-                Ok(Box::new(TriFinger::new($task, &self.0)?))
-            }
-        }
-
-        moc_api::register_plugin!(Env, $name, $config, $doc);
-    };
-}
-
-trifinger_task!(
-    ReachingConfig,
-    "trifinger/reaching",
-    Task::Reaching,
-    "TriFinger (CausalWorld 1.2 reaching): move three fingertips to goal points"
-);
-trifinger_task!(
-    PushingConfig,
-    "trifinger/pushing",
-    Task::Pushing,
-    "TriFinger (CausalWorld 1.2 pushing): push a 6.5 cm cube to a goal pose on the floor"
-);
-trifinger_task!(
-    PickingConfig,
-    "trifinger/picking",
-    Task::Picking,
-    "TriFinger (CausalWorld 1.2 picking): lift a 6.5 cm cube to a goal height"
-);
-trifinger_task!(
-    PickAndPlaceConfig,
-    "trifinger/pick_and_place",
-    Task::PickAndPlace,
-    "TriFinger (CausalWorld 1.2 pick_and_place): carry a cube over a wall to a goal"
-);
-trifinger_task!(
-    Stacking2Config,
-    "trifinger/stacking2",
-    Task::Stacking2,
-    "TriFinger (CausalWorld 1.2 stacking2): stack two cubes into a goal tower"
-);
 
 /// `(goal, initial_state)` spaces of `task` (CausalWorld's `space_a`).
 pub fn task_spaces(task: Task) -> (BoxSpace, BoxSpace) {

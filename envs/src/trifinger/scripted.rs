@@ -350,6 +350,12 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
                 carry(&mut d, k, &path, how)?;
             }
         }
+        other => {
+            return Err(moc_api::MocError::invalid(format!(
+                "{}: no scripted controller for this task",
+                other.name()
+            )));
+        }
     }
     d.finish()?;
     Ok(d.outcome)

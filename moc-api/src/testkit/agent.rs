@@ -5,7 +5,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::agent::{Agent, AgentConfig, AgentInit, Rollout};
+use crate::agent::{Agent, AgentConfig, AgentInit, Critic, Rollout};
 use crate::backend::{device, tensor2, to_vec};
 use crate::env::{Environment, TaskSpec};
 use crate::error::{MocError, Result};
@@ -123,32 +123,50 @@ pub fn check_agent(config: &dyn AgentConfig) -> Result<()> {
         }
     }
 
-    if let Some(critic) = a.critic() {
-        let dev = device();
-        let o = tensor2(obs.clone(), N_ENVS, init.obs_dim, &dev);
-        let c = tensor2(ctx.clone(), N_ENVS, CONTEXT, &dev);
-        let act = tensor2(out.actions.clone(), N_ENVS, ad, &dev);
-        let (sample, lp) = critic.sample_action(o.clone(), c.clone(), 3);
-        let parts = [
-            (
-                "q_value",
-                to_vec(critic.q_value(o.clone(), act.clone(), c.clone())),
-            ),
-            ("value", to_vec(critic.value(o.clone(), c.clone()))),
-            ("log_prob", to_vec(critic.log_prob(o, c, act))),
-            ("sample_action log-prob", to_vec(lp)),
-        ];
-        for (what, v) in parts {
-            if v.len() != N_ENVS || !all_finite(&v) {
-                return fail("critic", format!("{what} gave {v:?} for {N_ENVS} rows"));
-            }
+    match a.critic() {
+        Some(critic) => check_critic(critic, &obs, &ctx, &out.actions, init.obs_dim, ad),
+        None => Ok(()),
+    }
+}
+
+/// The critic's Q-value, value, log-prob and sampled actions: one finite number per row, an
+/// action per row.
+fn check_critic(
+    critic: &dyn Critic,
+    obs: &[f32],
+    ctx: &[f32],
+    actions: &[f32],
+    obs_dim: usize,
+    ad: usize,
+) -> Result<()> {
+    let fail = |rule: &str, detail: String| {
+        Err(MocError::invalid(format!("check_agent: {rule}: {detail}")))
+    };
+    let all_finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+    let dev = device();
+    let o = tensor2(obs.to_vec(), N_ENVS, obs_dim, &dev);
+    let c = tensor2(ctx.to_vec(), N_ENVS, CONTEXT, &dev);
+    let act = tensor2(actions.to_vec(), N_ENVS, ad, &dev);
+    let (sample, lp) = critic.sample_action(o.clone(), c.clone(), 3);
+    let parts = [
+        (
+            "q_value",
+            to_vec(critic.q_value(o.clone(), act.clone(), c.clone())),
+        ),
+        ("value", to_vec(critic.value(o.clone(), c.clone()))),
+        ("log_prob", to_vec(critic.log_prob(o, c, act))),
+        ("sample_action log-prob", to_vec(lp)),
+    ];
+    for (what, v) in parts {
+        if v.len() != N_ENVS || !all_finite(&v) {
+            return fail("critic", format!("{what} gave {v:?} for {N_ENVS} rows"));
         }
-        if sample.dims() != [N_ENVS, ad] {
-            return fail(
-                "critic",
-                format!("sample_action gave shape {:?}", sample.dims()),
-            );
-        }
+    }
+    if sample.dims() != [N_ENVS, ad] {
+        return fail(
+            "critic",
+            format!("sample_action gave shape {:?}", sample.dims()),
+        );
     }
     Ok(())
 }

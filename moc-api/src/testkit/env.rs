@@ -134,6 +134,13 @@ fn check_tasks(
         }
     }
 
+    check_set_parts(env, &spec)
+}
+
+/// The parts a task sets: out-of-box parts and parts the env cannot set are refused with an
+/// error naming the field, a set goal is the one pursued, a set start changes the start.
+fn check_set_parts(env: &mut dyn Environment, spec: &EnvSpec) -> std::result::Result<(), String> {
+    let e = |m: MocError| m.to_string();
     // Out-of-box parts and parts the env cannot set.
     for (part, space) in [("goal", &spec.goal), ("initial_state", &spec.initial_state)] {
         let field = format!("task.{part}");
@@ -164,7 +171,7 @@ fn check_tasks(
         task.goal = Some(g.sample(&mut rng));
         let wanted = task.goal.clone();
         env.reset(3, &task).map_err(e)?;
-        let s = env.step(&centre(&spec)).map_err(e)?;
+        let s = env.step(&centre(spec)).map_err(e)?;
         if Some(&s.info.desired_goal) != wanted.as_ref() {
             return Err(format!(
                 "reset with goal {wanted:?} gave desired_goal {:?}",

@@ -367,7 +367,16 @@ pub fn check_teacher(config: &dyn TeacherConfig, check: &TeacherCheck) -> Result
         Ok(())
     })?;
 
-    // Degenerate input.
+    check_degenerate_input(config, check)
+}
+
+/// No panic and proposals in the box on degenerate input: no data, constant outcomes, every
+/// proposal rejected, outcomes of tasks it never proposed, degenerate boxes.
+fn check_degenerate_input(config: &dyn TeacherConfig, check: &TeacherCheck) -> Result<()> {
+    let tag = |what: &str| format!("teacher {config:?}: {what}");
+    let (env, target, n) = (&check.env, check.target, check.episodes);
+    let build = |env: &EnvSpec, seed| build_teacher(config, env, seed);
+    let student = || ChaCha8Rng::seed_from_u64(1);
     no_panic(&tag("no data yet"), || {
         let mut t = build(env, 3)?;
         for _ in 0..5 {

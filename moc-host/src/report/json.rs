@@ -31,7 +31,7 @@
 
 use serde_json::{Map, Value, json};
 
-use super::analysis::{Analysis, Settings};
+use super::analysis::{AggregateGroup, Analysis, Settings, TaskAnalysis};
 use super::rliable::Estimate;
 
 fn triple(e: &Estimate) -> Value {
@@ -47,113 +47,13 @@ fn num(x: f64) -> Value {
 pub fn to_json(name: &str, a: &Analysis, settings: &Settings) -> Value {
     let mut metrics = Map::new();
     for g in &a.aggregate {
-        let mut methods = Map::new();
-        let mut seeds = Map::new();
-        let mut moc = Map::new();
-        for m in &g.methods {
-            methods.insert(m.method.clone(), json!(m.matrix));
-            seeds.insert(m.method.clone(), json!(m.seeds));
-            let mut est = Map::new();
-            est.insert("iqm".into(), triple(&m.iqm));
-            est.insert("mean".into(), triple(&m.mean));
-            if let Some(p) = &m.improvement {
-                est.insert("probability_of_improvement".into(), triple(p));
-            }
-            est.insert(
-                "profile".into(),
-                Value::Array(m.profile.iter().map(triple).collect()),
-            );
-            moc.insert(m.method.clone(), Value::Object(est));
-        }
-        let omitted: Map<String, Value> = g
-            .omitted
-            .iter()
-            .map(|(m, why)| (m.clone(), json!(why)))
-            .collect();
-        metrics.insert(
-            g.group.lead().key().into(),
-            json!({
-                "stands_for": g.group.keys(),
-                "tasks": a.tasks,
-                "methods": methods,
-                "seeds": seeds,
-                "reference": g.reference,
-                "taus": g.taus,
-                "moc": moc,
-                "omitted": omitted,
-            }),
-        );
+        metrics.insert(g.group.lead().key().into(), aggregate_json(g, &a.tasks));
     }
     let mut per_task = Map::new();
     let mut curves = Map::new();
     for t in &a.per_task {
-        let mut tables = Map::new();
-        for table in &t.tables {
-            let mut methods = Map::new();
-            for row in &table.rows {
-                let opt = |e: &Option<Estimate>| e.as_ref().map_or(Value::Null, triple);
-                let poi = match &row.improvement {
-                    None => Value::Null,
-                    Some(Ok(e)) => triple(e),
-                    Some(Err(why)) => json!({ "error": why }),
-                };
-                let welch = match &row.welch {
-                    None => Value::Null,
-                    Some(Ok(w)) => json!({
-                        "difference": num(w.difference),
-                        "t": num(w.t),
-                        "df": num(w.df),
-                        "p": num(w.p),
-                    }),
-                    Some(Err(why)) => json!({ "error": why }),
-                };
-                methods.insert(
-                    row.method.clone(),
-                    json!({
-                        "planned": row.planned,
-                        "seeds": row.seeds,
-                        "scores": row.scores,
-                        "iqm": opt(&row.iqm),
-                        "mean": opt(&row.mean),
-                        "probability_of_improvement": poi,
-                        "welch": welch,
-                    }),
-                );
-            }
-            tables.insert(
-                table.group.lead().key().into(),
-                json!({ "stands_for": table.group.keys(), "methods": methods }),
-            );
-        }
-        per_task.insert(t.task.clone(), Value::Object(tables));
-        let mut groups = Map::new();
-        for g in &t.curves {
-            let methods: Map<String, Value> = g
-                .methods
-                .iter()
-                .map(|m| {
-                    let pts: Vec<Value> = m
-                        .points
-                        .iter()
-                        .map(|p| {
-                            json!([
-                                p.env_steps,
-                                p.estimate.point,
-                                p.estimate.low,
-                                p.estimate.high
-                            ])
-                        })
-                        .collect();
-                    (m.method.clone(), Value::Array(pts))
-                })
-                .collect();
-            let keys: Vec<&str> = g.metrics.iter().map(|m| m.key()).collect();
-            groups.insert(
-                g.metrics[0].key().into(),
-                json!({ "stands_for": keys, "methods": methods }),
-            );
-        }
-        curves.insert(t.task.clone(), Value::Object(groups));
+        per_task.insert(t.task.clone(), task_tables_json(t));
+        curves.insert(t.task.clone(), task_curves_json(t));
     }
     json!({
         "sweep": name,
@@ -169,4 +69,116 @@ pub fn to_json(name: &str, a: &Analysis, settings: &Settings) -> Value {
         "per_task": per_task,
         "curves": curves,
     })
+}
+
+/// One entry of `"metrics"`: a metric group's score matrices and estimates over all tasks.
+fn aggregate_json(g: &AggregateGroup, tasks: &[String]) -> Value {
+    let mut methods = Map::new();
+    let mut seeds = Map::new();
+    let mut moc = Map::new();
+    for m in &g.methods {
+        methods.insert(m.method.clone(), json!(m.matrix));
+        seeds.insert(m.method.clone(), json!(m.seeds));
+        let mut est = Map::new();
+        est.insert("iqm".into(), triple(&m.iqm));
+        est.insert("mean".into(), triple(&m.mean));
+        if let Some(p) = &m.improvement {
+            est.insert("probability_of_improvement".into(), triple(p));
+        }
+        est.insert(
+            "profile".into(),
+            Value::Array(m.profile.iter().map(triple).collect()),
+        );
+        moc.insert(m.method.clone(), Value::Object(est));
+    }
+    let omitted: Map<String, Value> = g
+        .omitted
+        .iter()
+        .map(|(m, why)| (m.clone(), json!(why)))
+        .collect();
+    json!({
+        "stands_for": g.group.keys(),
+        "tasks": tasks,
+        "methods": methods,
+        "seeds": seeds,
+        "reference": g.reference,
+        "taus": g.taus,
+        "moc": moc,
+        "omitted": omitted,
+    })
+}
+
+/// One entry of `"per_task"`: each metric group's table of one task.
+fn task_tables_json(t: &TaskAnalysis) -> Value {
+    let mut tables = Map::new();
+    for table in &t.tables {
+        let mut methods = Map::new();
+        for row in &table.rows {
+            let opt = |e: &Option<Estimate>| e.as_ref().map_or(Value::Null, triple);
+            let poi = match &row.improvement {
+                None => Value::Null,
+                Some(Ok(e)) => triple(e),
+                Some(Err(why)) => json!({ "error": why }),
+            };
+            let welch = match &row.welch {
+                None => Value::Null,
+                Some(Ok(w)) => json!({
+                    "difference": num(w.difference),
+                    "t": num(w.t),
+                    "df": num(w.df),
+                    "p": num(w.p),
+                }),
+                Some(Err(why)) => json!({ "error": why }),
+            };
+            methods.insert(
+                row.method.clone(),
+                json!({
+                    "planned": row.planned,
+                    "seeds": row.seeds,
+                    "scores": row.scores,
+                    "iqm": opt(&row.iqm),
+                    "mean": opt(&row.mean),
+                    "probability_of_improvement": poi,
+                    "welch": welch,
+                }),
+            );
+        }
+        tables.insert(
+            table.group.lead().key().into(),
+            json!({ "stands_for": table.group.keys(), "methods": methods }),
+        );
+    }
+    Value::Object(tables)
+}
+
+/// One entry of `"curves"`: each metric group's learning curves of one task.
+fn task_curves_json(t: &TaskAnalysis) -> Value {
+    let mut groups = Map::new();
+    for g in &t.curves {
+        let methods: Map<String, Value> = g
+            .methods
+            .iter()
+            .map(|m| {
+                let pts: Vec<Value> = m
+                    .points
+                    .iter()
+                    .map(|p| {
+                        json!([
+                            p.env_steps,
+                            p.estimate.point,
+                            p.estimate.low,
+                            p.estimate.high
+                        ])
+                    })
+                    .collect();
+                (m.method.clone(), Value::Array(pts))
+            })
+            .collect();
+        let keys: Vec<&str> = g.metrics.iter().map(|m| m.key()).collect();
+        groups.insert(
+            g.metrics[0].key().into(),
+            json!({ "stands_for": keys, "methods": methods }),
+        );
+    }
+    Value::Object(groups)
 }

@@ -14,25 +14,26 @@
 pub mod analysis;
 pub mod claims;
 pub mod json;
+mod page;
 pub mod plots;
 pub mod results;
 pub mod rliable;
 pub mod stats;
 pub mod tables;
 
+pub use page::render;
+
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
 use anyhow::Context;
 use moc_api::EnvSpec;
 
-use self::analysis::{Analysis, Settings};
+use self::analysis::Settings;
 use self::claims::Metric;
-use self::plots::PlotOut;
-use crate::rundir::plan::{Expanded, RunPlan, sanitize};
-use crate::runlog::{METRICS_FILE, VISIT_GRID_FILE, VISITS_FILE, VisitGrid, VisitKind, VisitLine};
+use crate::rundir::plan::{Expanded, RunPlan};
+use crate::runlog::{METRICS_FILE, VISIT_GRID_FILE, VISITS_FILE, VisitGrid, VisitLine};
 use crate::runner::store::{RunState, read_status};
 
 /// One evaluation row of `metrics.csv` (the one schema, see [`crate::runlog`]).
@@ -373,21 +374,6 @@ pub fn report(req: &ReportRequest) -> anyhow::Result<ReportOutput> {
     })
 }
 
-/// The colour of each method in every figure: its position in the sweep.
-fn color_of(merged: &Merged) -> impl Fn(&str) -> plotters::style::RGBColor + '_ {
-    |m: &str| {
-        plots::method_color(
-            merged
-                .sweep
-                .methods
-                .iter()
-                .position(|x| x == m)
-                .unwrap_or(0),
-        )
-    }
-}
-
-/// Renders the report (writing the plots under `dir/plots`) and returns the markdown.
 /// The env steps per run, as words: one number, or each task's (`task_budgets` overrides).
 pub fn budgets(sweep: &Expanded) -> String {
     let per_task: Vec<(String, u64)> = sweep
@@ -406,296 +392,4 @@ pub fn budgets(sweep: &Expanded) -> String {
         Some((_, b)) => format!("{b} env steps per run"),
         None => format!("{} env steps per run", sweep.budget),
     }
-}
-
-pub fn render(merged: &Merged, analysis: &Analysis, dir: &Path) -> anyhow::Result<String> {
-    let sweep = &merged.sweep;
-    let plot_dir = dir.join("plots");
-    std::fs::create_dir_all(&plot_dir)
-        .with_context(|| format!("{}: cannot create", plot_dir.display()))?;
-    let out = |name: &str| -> (PathBuf, String) { (plot_dir.clone(), name.to_string()) };
-    let colors = color_of(merged);
-    let done = merged.runs.values().filter(|r| r.finished()).count();
-    let failed_count = merged
-        .runs
-        .values()
-        .filter(|r| r.state == Some(RunState::Failed))
-        .count();
-    let mut md = String::new();
-    let _ = writeln!(md, "# Report: {}\n", sweep.name);
-    let _ = writeln!(
-        md,
-        "{} runs: {} done, {} failed, {} unfinished. Budget: {}.\n",
-        merged.runs.len(),
-        done,
-        failed_count,
-        merged.runs.len() - done - failed_count,
-        budgets(sweep)
-    );
-    let _ = writeln!(md, "{}\n", tables::LEGEND);
-    let mut plot_errors = Vec::new();
-    let figure = |md: &mut String,
-                  errors: &mut Vec<String>,
-                  name: &str,
-                  alt: &str,
-                  r: Result<(), String>| match r {
-        Ok(()) => {
-            let _ = writeln!(
-                md,
-                "![{alt}](plots/{name}.svg)\n\n[PNG](plots/{name}.png)\n"
-            );
-        }
-        Err(e) => errors.push(format!("{name}: {e}")),
-    };
-    let verdicts = tables::against_reference(analysis);
-    if !verdicts.is_empty() {
-        let _ = writeln!(md, "## Against the reference\n\n{verdicts}");
-    }
-    if sweep.tasks.len() > 1 {
-        let _ = writeln!(md, "## All tasks\n");
-        md.push_str(&tables::aggregate_tables(analysis, "###"));
-    }
-    if !analysis.aggregate.is_empty() {
-        let (d, name) = out("profiles");
-        let r = plots::profiles(
-            PlotOut {
-                dir: &d,
-                name: &name,
-                svg: true,
-            },
-            sweep.tasks.len(),
-            &analysis.aggregate,
-            &colors,
-        );
-        let _ = writeln!(
-            md,
-            "### Performance profiles\n\nFraction of runs (over all tasks) scoring above each \
-             threshold, with 95% bootstrap bands.\n"
-        );
-        figure(&mut md, &mut plot_errors, &name, "performance profiles", r);
-    }
-    for t in &analysis.per_task {
-        let task = &t.task;
-        let _ = writeln!(md, "## Task `{task}`\n");
-        md.push_str(&tables::task_tables(
-            t,
-            analysis.reference.as_deref(),
-            "###",
-        ));
-        let points: Vec<String> = sweep
-            .methods
-            .iter()
-            .filter_map(|m| {
-                let plan = merged
-                    .runs
-                    .values()
-                    .find(|r| &r.plan.task == task && &r.plan.method == m)?;
-                let p = &plan.plan.point;
-                (!p.is_empty()).then(|| {
-                    let kv: Vec<String> = p.iter().map(|(k, v)| format!("{k} = {v}")).collect();
-                    format!("- `{m}`: {}", kv.join(", "))
-                })
-            })
-            .collect();
-        if !points.is_empty() {
-            let _ = writeln!(md, "Sweep points:\n\n{}\n", points.join("\n"));
-        }
-        let stem = sanitize(task);
-        let (d, name) = out(&format!("{stem}-curves"));
-        let r = plots::curves(
-            PlotOut {
-                dir: &d,
-                name: &name,
-                svg: true,
-            },
-            task,
-            &t.curves,
-            &colors,
-        );
-        let _ = writeln!(
-            md,
-            "### Learning curves\n\nIQM over the finished seeds at every evaluation (the first at \
-             env step 0, before training), with 95% bootstrap bands.\n"
-        );
-        figure(
-            &mut md,
-            &mut plot_errors,
-            &name,
-            &format!("learning curves of {task}"),
-            r,
-        );
-        let layout = merged
-            .runs
-            .values()
-            .filter(|r| &r.plan.task == task)
-            .find_map(|r| r.env.as_ref().and_then(|e| e.layout.clone()));
-        let Some(layout) = layout else { continue };
-        let mut heat = String::new();
-        let mut goals = String::new();
-        let mut no_grid = vec![];
-        for m in &sweep.methods {
-            let runs = analysis::finished(merged, task, m);
-            let mstem = sanitize(m);
-            let mut sum: Option<VisitGrid> = None;
-            for r in &runs {
-                match (&mut sum, &r.grid) {
-                    (_, None) => no_grid.push(r.plan.id.clone()),
-                    (None, Some(g)) => sum = Some(g.clone()),
-                    (Some(s), Some(g)) => {
-                        if let Err(e) = s.merge(g) {
-                            plot_errors.push(format!("{}: {e:#}", r.plan.id));
-                        }
-                    }
-                }
-            }
-            if let Some(grid) = sum {
-                let (d, name) = out(&format!("{stem}-{mstem}-visits"));
-                let from = if grid.from_env_steps > 0 {
-                    format!(", from env step {} on", grid.from_env_steps)
-                } else {
-                    String::new()
-                };
-                let title = format!(
-                    "{task}: {m}: positions at every training step ({} runs, {} steps{from})",
-                    runs.len(),
-                    grid.steps
-                );
-                let r = plots::heatmap(
-                    PlotOut {
-                        dir: &d,
-                        name: &name,
-                        svg: true,
-                    },
-                    &title,
-                    &layout,
-                    &grid,
-                );
-                figure(
-                    &mut heat,
-                    &mut plot_errors,
-                    &name,
-                    &format!("state visits of {m}"),
-                    r,
-                );
-            }
-            let episodes: Vec<&VisitLine> = runs
-                .iter()
-                .flat_map(|r| r.visits.iter())
-                .filter(|v| v.kind == VisitKind::Episode)
-                .collect();
-            if episodes
-                .iter()
-                .any(|v| v.goal.as_ref().is_some_and(|g| g.len() >= 2))
-            {
-                let (d, name) = out(&format!("{stem}-{mstem}-subgoals"));
-                let r = plots::subgoals(
-                    PlotOut {
-                        dir: &d,
-                        name: &name,
-                        svg: true,
-                    },
-                    &format!("{task}: {m}: goals of sampled training episodes"),
-                    &layout,
-                    &episodes,
-                );
-                figure(
-                    &mut goals,
-                    &mut plot_errors,
-                    &name,
-                    &format!("subgoals of {m}"),
-                    r,
-                );
-            }
-        }
-        if !heat.is_empty() || !no_grid.is_empty() {
-            let _ = writeln!(
-                md,
-                "### State visitation\n\nTop-down positions of the agent (or fingertips and \
-                 blocks) at every training step of every env copy, summed over the finished \
-                 seeds: the first vs the last third of the budget, each cell's share of that \
-                 third's steps on one log colour scale.\n\n{heat}"
-            );
-            if !no_grid.is_empty() {
-                let _ = writeln!(
-                    md,
-                    "Runs without a visit grid (written before runs counted every step): {}.\n",
-                    no_grid.join(", ")
-                );
-            }
-        }
-        if !goals.is_empty() {
-            let _ = writeln!(
-                md,
-                "### Generated subgoals over training\n\nThe planned goal of sampled training \
-                 episodes, coloured by env steps.\n\n{goals}"
-            );
-        }
-    }
-    let failed: Vec<&RunData> = merged
-        .runs
-        .values()
-        .filter(|r| r.state == Some(RunState::Failed))
-        .collect();
-    if !failed.is_empty() {
-        let _ = writeln!(md, "## Failed runs\n\n| run | diagnostic |\n|---|---|");
-        for r in failed {
-            let d = r.diagnostic.clone().unwrap_or_default().replace('|', "\\|");
-            let _ = writeln!(md, "| {} | {d} |", r.plan.id);
-        }
-        md.push('\n');
-    }
-    let unfinished: Vec<(&RunData, String)> = merged
-        .runs
-        .values()
-        .filter_map(|r| r.unfinished_because().map(|why| (r, why)))
-        .collect();
-    if !unfinished.is_empty() {
-        let _ = writeln!(md, "## Unfinished runs\n");
-        for (r, why) in unfinished {
-            let _ = writeln!(md, "- {} ({why})", r.plan.id);
-        }
-        md.push('\n');
-    }
-    // A sweep run by `moc slurm`: which array task left which runs unfinished, and how it ended.
-    let tasks = crate::rundir::submissions::task_problems(
-        dir,
-        merged
-            .runs
-            .values()
-            .map(|r| (&r.plan, r.state.map_or("missing", |s| s.as_str()))),
-    )?;
-    if !tasks.is_empty() {
-        let _ = writeln!(
-            md,
-            "## Slurm array tasks with unfinished runs\n\n| array task | runs not done | how the task ended | log |\n|---|---|---|---|"
-        );
-        for t in tasks {
-            let runs: Vec<String> = t
-                .runs
-                .iter()
-                .map(|(id, st)| format!("{id} ({st})"))
-                .collect();
-            let log = t
-                .log
-                .strip_prefix(dir)
-                .unwrap_or(&t.log)
-                .display()
-                .to_string();
-            let _ = writeln!(
-                md,
-                "| {} | {} | {} | {log} |",
-                t.task,
-                runs.join(", "),
-                t.ending.replace('|', "\\|")
-            );
-        }
-        md.push('\n');
-    }
-    if !plot_errors.is_empty() {
-        let _ = writeln!(md, "## Plot errors\n");
-        for e in plot_errors {
-            let _ = writeln!(md, "- {}", e.replace('\n', " "));
-        }
-    }
-    Ok(md)
 }

@@ -188,35 +188,7 @@ pub fn submit(opts: &SubmitOptions) -> anyhow::Result<SubmitOutcome> {
     // The directory: the same sweep, and without --resume no runs or submissions yet.
     runner::check_out_dir(&prepared, &out)?;
     let submissions = read_submissions(&out)?;
-    let states: Vec<Option<String>> = runs
-        .iter()
-        .map(|r| {
-            runner::read_status(&out.join("runs").join(&r.id)).map(|s| s.state.as_str().to_string())
-        })
-        .collect();
-    let done = states
-        .iter()
-        .filter(|s| s.as_deref() == Some("done"))
-        .count();
-    let started = states.iter().filter(|s| s.is_some()).count();
-    if !opts.resume && (started > 0 || !submissions.is_empty()) {
-        anyhow::bail!(
-            "{}: already holds sweep `{}` ({done} of {} runs done, {} submission(s)); add --resume \
-             to submit the shards with unfinished runs again",
-            out.display(),
-            prepared.manifest.name,
-            runs.len(),
-            submissions.len()
-        );
-    }
-    let mut tasks: Vec<usize> = runs
-        .iter()
-        .zip(&states)
-        .filter(|(_, s)| s.as_deref() != Some("done"))
-        .map(|(r, _)| r.index % shards)
-        .collect();
-    tasks.sort_unstable();
-    tasks.dedup();
+    let (states, tasks) = shards_to_submit(opts, &prepared, &out, &submissions, shards)?;
     if tasks.is_empty() {
         return Ok(SubmitOutcome::AllDone { runs: runs.len() });
     }
@@ -242,58 +214,14 @@ pub fn submit(opts: &SubmitOptions) -> anyhow::Result<SubmitOutcome> {
         });
     }
 
-    if on_path("sbatch").is_none() {
-        anyhow::bail!(
-            "sbatch not found on PATH: submit from a Slurm login node (`moc slurm --dry-run` \
-             prints the scripts without submitting)"
-        );
-    }
-    // Two submissions into one directory at once would run the same runs twice.
-    if let Some(queue) = status::query_queue()? {
-        let active: Vec<String> = submissions
-            .iter()
-            .flat_map(|s| {
-                queue
-                    .iter()
-                    .filter(|e| e.array_job == s.array_job)
-                    .map(|e| format!("{} {}", e.label(), e.state))
-            })
-            .collect();
-        if !active.is_empty() {
-            anyhow::bail!(
-                "{}: array tasks of an earlier submission are still queued or running ({}); wait \
-                 for them or scancel them, then submit with --resume",
-                out.display(),
-                active.join(", ")
-            );
-        }
-    }
+    refuse_to_submit_twice(&out, &submissions)?;
     runner::init_out_dir(&prepared, &out)?;
     let logs = script::log_dir(&out);
     std::fs::create_dir_all(&logs).with_context(|| format!("{}: cannot create", logs.display()))?;
     runner::store::write_atomic(&array_path, array_text.as_bytes())?;
     runner::store::write_atomic(&report_path, report_text.as_bytes())?;
 
-    let array_job = sbatch(&[], &array_path)?;
-    let report_job = match sbatch(
-        &[format!("--dependency=afterany:{array_job}")],
-        &report_path,
-    ) {
-        Ok(id) => id,
-        Err(e) => {
-            // Nothing half-submitted: the array goes too.
-            let cancelled = Command::new("scancel")
-                .arg(&array_job)
-                .status()
-                .is_ok_and(|s| s.success());
-            let what = if cancelled {
-                format!("array job {array_job} cancelled")
-            } else {
-                format!("array job {array_job} could not be cancelled: scancel {array_job}")
-            };
-            return Err(e.context(format!("the report job was not submitted ({what})")));
-        }
-    };
+    let (array_job, report_job) = submit_both(&array_path, &report_path)?;
     let submission = Submission {
         array_job,
         report_job,
@@ -325,6 +253,100 @@ pub fn submit(opts: &SubmitOptions) -> anyhow::Result<SubmitOutcome> {
         unfinished,
         runs: runs.len(),
     })
+}
+
+/// Each run's state in `out` (`None`: not started) and the shards that hold runs not done.
+/// Without `--resume`, a directory with started runs or submissions is refused.
+fn shards_to_submit(
+    opts: &SubmitOptions,
+    prepared: &Prepared,
+    out: &Path,
+    submissions: &[Submission],
+    shards: usize,
+) -> anyhow::Result<(Vec<Option<String>>, Vec<usize>)> {
+    let runs = &prepared.expanded.runs;
+    let states: Vec<Option<String>> = runs
+        .iter()
+        .map(|r| {
+            runner::read_status(&out.join("runs").join(&r.id)).map(|s| s.state.as_str().to_string())
+        })
+        .collect();
+    let done = states
+        .iter()
+        .filter(|s| s.as_deref() == Some("done"))
+        .count();
+    let started = states.iter().filter(|s| s.is_some()).count();
+    if !opts.resume && (started > 0 || !submissions.is_empty()) {
+        anyhow::bail!(
+            "{}: already holds sweep `{}` ({done} of {} runs done, {} submission(s)); add --resume \
+             to submit the shards with unfinished runs again",
+            out.display(),
+            prepared.manifest.name,
+            runs.len(),
+            submissions.len()
+        );
+    }
+    let mut tasks: Vec<usize> = runs
+        .iter()
+        .zip(&states)
+        .filter(|(_, s)| s.as_deref() != Some("done"))
+        .map(|(r, _)| r.index % shards)
+        .collect();
+    tasks.sort_unstable();
+    tasks.dedup();
+    Ok((states, tasks))
+}
+
+/// Refuses to submit without `sbatch`, or while array tasks of an earlier submission into
+/// `out` are queued or running (two at once would run the same runs twice).
+fn refuse_to_submit_twice(out: &Path, submissions: &[Submission]) -> anyhow::Result<()> {
+    if on_path("sbatch").is_none() {
+        anyhow::bail!(
+            "sbatch not found on PATH: submit from a Slurm login node (`moc slurm --dry-run` \
+             prints the scripts without submitting)"
+        );
+    }
+    if let Some(queue) = status::query_queue()? {
+        let active: Vec<String> = submissions
+            .iter()
+            .flat_map(|s| {
+                queue
+                    .iter()
+                    .filter(|e| e.array_job == s.array_job)
+                    .map(|e| format!("{} {}", e.label(), e.state))
+            })
+            .collect();
+        if !active.is_empty() {
+            anyhow::bail!(
+                "{}: array tasks of an earlier submission are still queued or running ({}); wait \
+                 for them or scancel them, then submit with --resume",
+                out.display(),
+                active.join(", ")
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Submits the array, then the report job after it: `(array job, report job)`. Nothing is
+/// left half-submitted: when the report job fails, the array is cancelled.
+fn submit_both(array_path: &Path, report_path: &Path) -> anyhow::Result<(String, String)> {
+    let array_job = sbatch(&[], array_path)?;
+    match sbatch(&[format!("--dependency=afterany:{array_job}")], report_path) {
+        Ok(report_job) => Ok((array_job, report_job)),
+        Err(e) => {
+            let cancelled = Command::new("scancel")
+                .arg(&array_job)
+                .status()
+                .is_ok_and(|s| s.success());
+            let what = if cancelled {
+                format!("array job {array_job} cancelled")
+            } else {
+                format!("array job {array_job} could not be cancelled: scancel {array_job}")
+            };
+            Err(e.context(format!("the report job was not submitted ({what})")))
+        }
+    }
 }
 
 #[cfg(test)]

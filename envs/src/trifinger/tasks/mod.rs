@@ -3,8 +3,40 @@
 //! blocks and goals, what it observes of them, its achieved goal, dense terms and goal reward.
 //! The env (`trifinger/mod.rs`) asks its task's rules and never matches on the task.
 //!
-//! A new task: a new file here implementing [`TaskRules`], a [`Task`] variant with its line in
-//! [`Task::rules`], and its `trifinger_task!` registration in `trifinger/mod.rs`.
+//! A new task: a new file here implementing [`TaskRules`] and registering it with
+//! [`trifinger_task!`] (its [`Task`] constant, its env config and its `moc plugins` entry),
+//! plus its `mod` line below. Nothing else names the task.
+
+/// Registers a TriFinger task from its own file: `trifinger_task!(Const, Config,
+/// "trifinger/name", RULES, "one-line description")` makes `Task::Const`, the env config
+/// `Config` (a [`crate::trifinger::TriFingerConfig`] under the env's name) and its registry
+/// entry, and puts `RULES` in the task table that [`Task::rules`] reads.
+macro_rules! trifinger_task {
+    ($task:ident, $config:ident, $name:literal, $rules:expr, $doc:literal) => {
+        impl $crate::trifinger::tasks::Task {
+            #[doc = $doc]
+            #[allow(non_upper_case_globals)]
+            pub const $task: $crate::trifinger::tasks::Task = $crate::trifinger::tasks::Task($name);
+        }
+
+        inventory::submit! { $crate::trifinger::tasks::TaskRegistration(&$rules) }
+
+        #[doc = $doc]
+        #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+        #[serde(transparent)]
+        pub struct $config(pub $crate::trifinger::TriFingerConfig);
+
+        #[typetag::serde(name = $name)]
+        impl moc_api::EnvConfig for $config {
+            fn build(&self) -> moc_api::Result<Box<dyn moc_api::Environment>> {
+                let task = $crate::trifinger::tasks::Task::$task;
+                Ok(Box::new($crate::trifinger::TriFinger::new(task, &self.0)?))
+            }
+        }
+
+        moc_api::register_plugin!(Env, $name, $config, $doc);
+    };
+}
 
 mod pick_and_place;
 mod picking;
@@ -12,11 +44,11 @@ mod pushing;
 mod reaching;
 mod stacking2;
 
-pub use pick_and_place::PickAndPlace;
-pub use picking::Picking;
-pub use pushing::Pushing;
-pub use reaching::Reaching;
-pub use stacking2::Stacking2;
+pub use pick_and_place::{PickAndPlace, PickAndPlaceConfig};
+pub use picking::{Picking, PickingConfig};
+pub use pushing::{Pushing, PushingConfig};
+pub use reaching::{Reaching, ReachingConfig};
+pub use stacking2::{Stacking2, Stacking2Config};
 
 use moc_api::rand::RngCore;
 use moc_api::{BoxSpace, Result, TaskSpec};
@@ -161,45 +193,44 @@ pub trait TaskRules: Sync {
     }
 }
 
-/// The five tasks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Task {
-    /// Move the three fingertips to three goal points (reaching.py).
-    Reaching,
-    /// Push a cube to a goal pose on the floor (pushing.py).
-    Pushing,
-    /// Lift a cube to a goal height (picking.py).
-    Picking,
-    /// Carry a cube over a fixed wall to a goal on the other side (pick_and_place.py).
-    PickAndPlace,
-    /// Stack two cubes into a goal tower (stacking2.py).
-    Stacking2,
-}
+/// A TriFinger task, by its registered env name (`Task::Reaching`, ... are the constants
+/// each task's file registers with [`trifinger_task!`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Task(&'static str);
+
+/// A task's rules in the task table (submitted by [`trifinger_task!`]).
+pub struct TaskRegistration(pub &'static dyn TaskRules);
+
+inventory::collect!(TaskRegistration);
 
 impl Task {
-    /// All five, in registration order.
-    pub const ALL: [Task; 5] = [
-        Task::Reaching,
-        Task::Pushing,
-        Task::Picking,
-        Task::PickAndPlace,
-        Task::Stacking2,
-    ];
+    /// Every registered task, by name.
+    pub fn all() -> Vec<Task> {
+        let mut all: Vec<Task> = inventory::iter::<TaskRegistration>
+            .into_iter()
+            .map(|r| Task(r.0.name()))
+            .collect();
+        all.sort();
+        all
+    }
+
+    /// The task registered as `name`, if there is one.
+    pub fn named(name: &str) -> Option<Task> {
+        Task::all().into_iter().find(|t| t.0 == name)
+    }
 
     /// The task's rules: the one place a task name meets its file.
     pub fn rules(self) -> &'static dyn TaskRules {
-        match self {
-            Task::Reaching => &Reaching,
-            Task::Pushing => &Pushing,
-            Task::Picking => &Picking,
-            Task::PickAndPlace => &PickAndPlace,
-            Task::Stacking2 => &Stacking2,
-        }
+        inventory::iter::<TaskRegistration>
+            .into_iter()
+            .find(|r| r.0.name() == self.0)
+            .map(|r| r.0)
+            .expect("every Task constant is registered with its rules by trifinger_task!")
     }
 
     /// Registered env name.
     pub fn name(self) -> &'static str {
-        self.rules().name()
+        self.0
     }
 
     /// Number of movable blocks.

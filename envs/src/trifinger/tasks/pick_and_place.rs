@@ -16,6 +16,14 @@ use crate::trifinger::task::{
 /// The pick-and-place task.
 pub struct PickAndPlace;
 
+trifinger_task!(
+    PickAndPlace,
+    PickAndPlaceConfig,
+    "trifinger/pick_and_place",
+    PickAndPlace,
+    "TriFinger (CausalWorld 1.2 pick_and_place): carry a cube over a wall to a goal"
+);
+
 /// The wall (`size=[0.5, 0.015, 0.065]` at `[0, 0, 0.0325]`, `_set_up_stage_arena`).
 const WALL: [Obstacle; 1] = [Obstacle {
     position: [0.0, 0.0, OBSTACLE_HALF[2]],

@@ -13,6 +13,14 @@ use crate::trifinger::task::{
 /// The picking task.
 pub struct Picking;
 
+trifinger_task!(
+    Picking,
+    PickingConfig,
+    "trifinger/picking",
+    Picking,
+    "TriFinger (CausalWorld 1.2 picking): lift a 6.5 cm cube to a goal height"
+);
+
 impl TaskRules for Picking {
     fn name(&self) -> &'static str {
         "trifinger/picking"

@@ -12,6 +12,14 @@ use crate::trifinger::task::{
 /// The pushing task.
 pub struct Pushing;
 
+trifinger_task!(
+    Pushing,
+    PushingConfig,
+    "trifinger/pushing",
+    Pushing,
+    "TriFinger (CausalWorld 1.2 pushing): push a 6.5 cm cube to a goal pose on the floor"
+);
+
 impl TaskRules for Pushing {
     fn name(&self) -> &'static str {
         "trifinger/pushing"

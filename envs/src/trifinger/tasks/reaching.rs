@@ -18,6 +18,14 @@ use crate::trifinger::task::{
 /// The reaching task.
 pub struct Reaching;
 
+trifinger_task!(
+    Reaching,
+    ReachingConfig,
+    "trifinger/reaching",
+    Reaching,
+    "TriFinger (CausalWorld 1.2 reaching): move three fingertips to goal points"
+);
+
 impl TaskRules for Reaching {
     fn name(&self) -> &'static str {
         "trifinger/reaching"

@@ -16,6 +16,14 @@ use crate::trifinger::task::{
 /// The stacking2 task.
 pub struct Stacking2;
 
+trifinger_task!(
+    Stacking2,
+    Stacking2Config,
+    "trifinger/stacking2",
+    Stacking2,
+    "TriFinger (CausalWorld 1.2 stacking2): stack two cubes into a goal tower"
+);
+
 impl TaskRules for Stacking2 {
     fn name(&self) -> &'static str {
         "trifinger/stacking2"
