@@ -494,3 +494,25 @@ fn scripted_stacking2() {
     let outs = scripted(Task::Stacking2, 8);
     assert!(successes(&outs) >= 2, "{outs:?}");
 }
+
+/// Every TriFinger task registers itself from its own file: a `Task` constant whose rules carry
+/// its name, and an env plugin of that name; `Task::all` is what the registry lists.
+#[test]
+fn every_trifinger_task_is_registered_by_its_own_file() {
+    moc_envs::link();
+    let tasks: Vec<&str> = Task::all().into_iter().map(Task::name).collect();
+    let mut want: Vec<&str> = TRIFINGER.iter().map(|(n, _)| *n).collect();
+    want.sort();
+    assert_eq!(tasks, want);
+    for t in Task::all() {
+        assert_eq!(t.rules().name(), t.name(), "{t:?}'s rules are its own");
+        assert_eq!(Task::named(t.name()), Some(t));
+    }
+    assert_eq!(Task::PickAndPlace.name(), "trifinger/pick_and_place");
+    assert_eq!(Task::named("trifinger/nope"), None);
+    let registered: Vec<String> = moc_api::registry::names(PluginKind::Env)
+        .into_iter()
+        .filter(|n| n.starts_with("trifinger/"))
+        .collect();
+    assert_eq!(registered, want);
+}
