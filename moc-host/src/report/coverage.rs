@@ -47,7 +47,7 @@ pub fn section(merged: &Merged, task: &str, plot_dir: &Path, stem: &str) -> (Str
             continue;
         }
         let solved = points.iter().filter(|p| p.success).count();
-        let name = format!("{stem}-{}-coverage", crate::runner::manifest::sanitize(m));
+        let name = format!("{stem}-{}-coverage", crate::rundir::plan::sanitize(m));
         let title = format!(
             "{task}: {m}: last evaluation, {} goals of {} runs, {solved} solved ({:.2})",
             points.len(),

@@ -15,10 +15,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::Context;
-use serde::{Deserialize, Serialize};
 
+pub use crate::rundir::submissions::{
+    Submission, read_submissions, slurm_dir, submissions_path, task_of,
+};
+pub use crate::runner::manifest::{Directive, parse_table};
 use crate::runner::{self, Prepared};
-pub use script::{Directive, ScriptInput, parse_table};
+pub use script::ScriptInput;
 
 /// What `moc slurm MANIFEST` is asked to do.
 #[derive(Clone, Debug)]
@@ -43,21 +46,6 @@ pub struct SubmitOptions {
     pub dry_run: bool,
 }
 
-/// One submission, as recorded in `DIR/slurm/submissions.json`.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Submission {
-    /// Job id of the array.
-    pub array_job: String,
-    /// Job id of the report job.
-    pub report_job: String,
-    /// Number of shards `N` of `--shard i/N`.
-    pub shards: usize,
-    /// The array's indices (shards) submitted.
-    pub tasks: Vec<usize>,
-    /// Whether it was a `--resume` submission.
-    pub resume: bool,
-}
-
 /// The result of [`submit`].
 #[derive(Debug)]
 pub enum SubmitOutcome {
@@ -80,34 +68,6 @@ pub enum SubmitOutcome {
         /// Runs of the sweep.
         runs: usize,
     },
-}
-
-/// `DIR/slurm/`.
-pub fn slurm_dir(out: &Path) -> PathBuf {
-    out.join("slurm")
-}
-
-fn submissions_path(out: &Path) -> PathBuf {
-    slurm_dir(out).join("submissions.json")
-}
-
-/// The submissions recorded in `DIR/slurm/submissions.json`, oldest first (none if absent).
-pub fn read_submissions(out: &Path) -> anyhow::Result<Vec<Submission>> {
-    let path = submissions_path(out);
-    match std::fs::read_to_string(&path) {
-        Ok(text) => serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a list of submissions", path.display())),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
-        Err(e) => Err(e).with_context(|| format!("{}: cannot read", path.display())),
-    }
-}
-
-/// The latest submission that runs sweep run `index`, and its array index there.
-pub fn task_of(submissions: &[Submission], index: usize) -> Option<(&Submission, usize)> {
-    submissions.iter().rev().find_map(|s| {
-        let task = index % s.shards;
-        s.tasks.contains(&task).then_some((s, task))
-    })
 }
 
 /// Reads and validates the manifest like `moc run` (the same one-line errors).
@@ -228,35 +188,7 @@ pub fn submit(opts: &SubmitOptions) -> anyhow::Result<SubmitOutcome> {
     // The directory: the same sweep, and without --resume no runs or submissions yet.
     runner::check_out_dir(&prepared, &out)?;
     let submissions = read_submissions(&out)?;
-    let states: Vec<Option<String>> = runs
-        .iter()
-        .map(|r| {
-            runner::read_status(&out.join("runs").join(&r.id)).map(|s| s.state.as_str().to_string())
-        })
-        .collect();
-    let done = states
-        .iter()
-        .filter(|s| s.as_deref() == Some("done"))
-        .count();
-    let started = states.iter().filter(|s| s.is_some()).count();
-    if !opts.resume && (started > 0 || !submissions.is_empty()) {
-        anyhow::bail!(
-            "{}: already holds sweep `{}` ({done} of {} runs done, {} submission(s)); add --resume \
-             to submit the shards with unfinished runs again",
-            out.display(),
-            prepared.manifest.name,
-            runs.len(),
-            submissions.len()
-        );
-    }
-    let mut tasks: Vec<usize> = runs
-        .iter()
-        .zip(&states)
-        .filter(|(_, s)| s.as_deref() != Some("done"))
-        .map(|(r, _)| r.index % shards)
-        .collect();
-    tasks.sort_unstable();
-    tasks.dedup();
+    let (states, tasks) = shards_to_submit(opts, &prepared, &out, &submissions, shards)?;
     if tasks.is_empty() {
         return Ok(SubmitOutcome::AllDone { runs: runs.len() });
     }
@@ -282,58 +214,14 @@ pub fn submit(opts: &SubmitOptions) -> anyhow::Result<SubmitOutcome> {
         });
     }
 
-    if on_path("sbatch").is_none() {
-        anyhow::bail!(
-            "sbatch not found on PATH: submit from a Slurm login node (`moc slurm --dry-run` \
-             prints the scripts without submitting)"
-        );
-    }
-    // Two submissions into one directory at once would run the same runs twice.
-    if let Some(queue) = status::query_queue()? {
-        let active: Vec<String> = submissions
-            .iter()
-            .flat_map(|s| {
-                queue
-                    .iter()
-                    .filter(|e| e.array_job == s.array_job)
-                    .map(|e| format!("{} {}", e.label(), e.state))
-            })
-            .collect();
-        if !active.is_empty() {
-            anyhow::bail!(
-                "{}: array tasks of an earlier submission are still queued or running ({}); wait \
-                 for them or scancel them, then submit with --resume",
-                out.display(),
-                active.join(", ")
-            );
-        }
-    }
+    refuse_to_submit_twice(&out, &submissions)?;
     runner::init_out_dir(&prepared, &out)?;
     let logs = script::log_dir(&out);
     std::fs::create_dir_all(&logs).with_context(|| format!("{}: cannot create", logs.display()))?;
     runner::store::write_atomic(&array_path, array_text.as_bytes())?;
     runner::store::write_atomic(&report_path, report_text.as_bytes())?;
 
-    let array_job = sbatch(&[], &array_path)?;
-    let report_job = match sbatch(
-        &[format!("--dependency=afterany:{array_job}")],
-        &report_path,
-    ) {
-        Ok(id) => id,
-        Err(e) => {
-            // Nothing half-submitted: the array goes too.
-            let cancelled = Command::new("scancel")
-                .arg(&array_job)
-                .status()
-                .is_ok_and(|s| s.success());
-            let what = if cancelled {
-                format!("array job {array_job} cancelled")
-            } else {
-                format!("array job {array_job} could not be cancelled: scancel {array_job}")
-            };
-            return Err(e.context(format!("the report job was not submitted ({what})")));
-        }
-    };
+    let (array_job, report_job) = submit_both(&array_path, &report_path)?;
     let submission = Submission {
         array_job,
         report_job,
@@ -365,6 +253,100 @@ pub fn submit(opts: &SubmitOptions) -> anyhow::Result<SubmitOutcome> {
         unfinished,
         runs: runs.len(),
     })
+}
+
+/// Each run's state in `out` (`None`: not started) and the shards that hold runs not done.
+/// Without `--resume`, a directory with started runs or submissions is refused.
+fn shards_to_submit(
+    opts: &SubmitOptions,
+    prepared: &Prepared,
+    out: &Path,
+    submissions: &[Submission],
+    shards: usize,
+) -> anyhow::Result<(Vec<Option<String>>, Vec<usize>)> {
+    let runs = &prepared.expanded.runs;
+    let states: Vec<Option<String>> = runs
+        .iter()
+        .map(|r| {
+            runner::read_status(&out.join("runs").join(&r.id)).map(|s| s.state.as_str().to_string())
+        })
+        .collect();
+    let done = states
+        .iter()
+        .filter(|s| s.as_deref() == Some("done"))
+        .count();
+    let started = states.iter().filter(|s| s.is_some()).count();
+    if !opts.resume && (started > 0 || !submissions.is_empty()) {
+        anyhow::bail!(
+            "{}: already holds sweep `{}` ({done} of {} runs done, {} submission(s)); add --resume \
+             to submit the shards with unfinished runs again",
+            out.display(),
+            prepared.manifest.name,
+            runs.len(),
+            submissions.len()
+        );
+    }
+    let mut tasks: Vec<usize> = runs
+        .iter()
+        .zip(&states)
+        .filter(|(_, s)| s.as_deref() != Some("done"))
+        .map(|(r, _)| r.index % shards)
+        .collect();
+    tasks.sort_unstable();
+    tasks.dedup();
+    Ok((states, tasks))
+}
+
+/// Refuses to submit without `sbatch`, or while array tasks of an earlier submission into
+/// `out` are queued or running (two at once would run the same runs twice).
+fn refuse_to_submit_twice(out: &Path, submissions: &[Submission]) -> anyhow::Result<()> {
+    if on_path("sbatch").is_none() {
+        anyhow::bail!(
+            "sbatch not found on PATH: submit from a Slurm login node (`moc slurm --dry-run` \
+             prints the scripts without submitting)"
+        );
+    }
+    if let Some(queue) = status::query_queue()? {
+        let active: Vec<String> = submissions
+            .iter()
+            .flat_map(|s| {
+                queue
+                    .iter()
+                    .filter(|e| e.array_job == s.array_job)
+                    .map(|e| format!("{} {}", e.label(), e.state))
+            })
+            .collect();
+        if !active.is_empty() {
+            anyhow::bail!(
+                "{}: array tasks of an earlier submission are still queued or running ({}); wait \
+                 for them or scancel them, then submit with --resume",
+                out.display(),
+                active.join(", ")
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Submits the array, then the report job after it: `(array job, report job)`. Nothing is
+/// left half-submitted: when the report job fails, the array is cancelled.
+fn submit_both(array_path: &Path, report_path: &Path) -> anyhow::Result<(String, String)> {
+    let array_job = sbatch(&[], array_path)?;
+    match sbatch(&[format!("--dependency=afterany:{array_job}")], report_path) {
+        Ok(report_job) => Ok((array_job, report_job)),
+        Err(e) => {
+            let cancelled = Command::new("scancel")
+                .arg(&array_job)
+                .status()
+                .is_ok_and(|s| s.success());
+            let what = if cancelled {
+                format!("array job {array_job} cancelled")
+            } else {
+                format!("array job {array_job} could not be cancelled: scancel {array_job}")
+            };
+            Err(e.context(format!("the report job was not submitted ({what})")))
+        }
+    }
 }
 
 #[cfg(test)]
