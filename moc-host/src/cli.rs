@@ -220,6 +220,10 @@ pub struct ReportArgs {
     /// without the extension (docs/results.md -> docs/results/).
     #[arg(long, value_name = "PAGE")]
     pub results: Option<PathBuf>,
+    /// Put runs made by different builds (commit, dirty tree) on one results page, marked
+    /// there; without it the page refuses them.
+    #[arg(long, requires = "results")]
+    pub mixed_commits: bool,
     /// Embed an animation of N evaluation episodes per method and task (each method's first
     /// seed with a checkpoint), written to DIR/animations/.
     #[arg(long, value_name = "N", default_value_t = 0)]
@@ -458,6 +462,7 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
         claims: args.claims,
         results: args.results,
         episodes: args.episodes,
+        mixed_commits: args.mixed_commits,
     })?;
     eprintln!("moc: report: {}", out.report.display());
     if let Some(p) = &out.json {

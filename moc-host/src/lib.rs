@@ -6,6 +6,7 @@ pub mod bench;
 pub mod cli;
 pub mod envcmd;
 pub mod fsutil;
+pub mod provenance;
 pub mod render;
 pub mod report;
 pub mod runlog;

@@ -57,6 +57,8 @@ pub struct RunData {
     pub env: Option<EnvSpec>,
     /// When the run's status was last written (its end, for a finished run).
     pub ended_at: Option<SystemTime>,
+    /// Its `provenance.json` (`None`: a run from before provenance was recorded).
+    pub provenance: Option<crate::provenance::RunProvenance>,
 }
 
 /// Per-seed summary numbers of a finished run.
@@ -181,6 +183,7 @@ fn read_run(dir: &Path) -> anyhow::Result<RunData> {
         grid,
         env,
         ended_at,
+        provenance: crate::runner::store::read_provenance(dir)?,
     })
 }
 
@@ -263,6 +266,7 @@ pub fn merge_dirs(dirs: &[PathBuf]) -> anyhow::Result<Merged> {
             grid: None,
             env: None,
             ended_at: None,
+            provenance: None,
         });
     }
     Ok(Merged { sweep, runs })
@@ -283,6 +287,9 @@ pub struct ReportRequest {
     pub results: Option<PathBuf>,
     /// Evaluation episodes to animate per method and task (0: none; `crate::render`).
     pub episodes: usize,
+    /// Let the results page hold runs of different builds (marked on the page); without it
+    /// such runs are refused.
+    pub mixed_commits: bool,
 }
 
 /// What [`report`] wrote.
@@ -323,6 +330,11 @@ pub fn report(req: &ReportRequest) -> anyhow::Result<ReportOutput> {
     let mut dirs = vec![req.dir.clone()];
     dirs.extend(req.merge.iter().cloned());
     let merged = merge_dirs(&dirs)?;
+    let builds = req
+        .results
+        .as_ref()
+        .map(|_| results::RunBuilds::check(&merged, req.mixed_commits))
+        .transpose()?;
     let settings = Settings::default();
     let analysis = analysis::analyse(&merged, &settings);
     let mut md = render(&merged, &analysis, &req.dir)?;
@@ -345,8 +357,7 @@ pub fn report(req: &ReportRequest) -> anyhow::Result<ReportOutput> {
         None
     };
     let mut verdicts = vec![];
-    if let Some(page) = &req.results {
-        let provenance = results::Provenance::detect();
+    if let (Some(page), Some(builds)) = (&req.results, &builds) {
         let outcomes = results::write_results(
             &results::ResultsInput {
                 merged: &merged,
@@ -356,7 +367,7 @@ pub fn report(req: &ReportRequest) -> anyhow::Result<ReportOutput> {
                 notes: claims.as_ref().and_then(|c| c.notes.as_deref()),
                 claims_file: req.claims.as_deref(),
                 dirs: &dirs,
-                provenance: &provenance,
+                builds,
             },
             page,
         )?;

@@ -15,8 +15,13 @@ use super::claims::{self, Claim, Judged, Kind, Verdict};
 use super::plots::{self, IntervalPanel, IntervalRow, PlotOut};
 use super::rliable::{self, Scores};
 use super::tables;
+
+mod builds;
 use super::{Merged, RunData};
+use crate::provenance::Build;
 use crate::runner::store::RunState;
+pub use builds::{RunBuilds, changed_files_section, regeneration_command};
+use builds::{commit_row, mixed_warning, runs_word};
 
 /// A claim and what became of it.
 #[derive(Clone, Debug)]
@@ -246,61 +251,6 @@ fn file_stem(s: &str) -> String {
     crate::runner::manifest::sanitize(s)
 }
 
-/// Facts about where the numbers were made.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Provenance {
-    /// `git rev-parse HEAD` in the working directory (with `+ uncommitted changes` when `git
-    /// status` lists modified tracked files), or `unknown`.
-    pub commit: String,
-    /// Cores (from the OS), CPU model and OS.
-    pub machine: String,
-}
-
-fn git(args: &[&str]) -> Option<String> {
-    let out = std::process::Command::new("git").args(args).output().ok()?;
-    out.status
-        .success()
-        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
-}
-
-impl Provenance {
-    /// Asks git and the OS.
-    pub fn detect() -> Self {
-        let commit = match git(&["rev-parse", "HEAD"]) {
-            Some(c) if !c.is_empty() => {
-                let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
-                    .is_some_and(|s| !s.is_empty());
-                if dirty {
-                    format!("{c} + uncommitted changes")
-                } else {
-                    c
-                }
-            }
-            _ => "unknown".to_string(),
-        };
-        let cores = std::thread::available_parallelism()
-            .map(|n| n.get().to_string())
-            .unwrap_or_else(|_| "unknown".into());
-        let model = std::fs::read_to_string("/proc/cpuinfo").ok().and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split_once(':'))
-                .map(|(_, v)| v.trim().to_string())
-        });
-        let mut machine = format!("{cores} cores");
-        if let Some(m) = model {
-            let _ = write!(machine, " ({m})");
-        }
-        let _ = write!(
-            machine,
-            ", {} {}",
-            std::env::consts::OS,
-            std::env::consts::ARCH
-        );
-        Self { commit, machine }
-    }
-}
-
 /// `3 h 05 min`, `12 min 30 s`, `42.0 s`.
 pub fn fmt_duration(seconds: f64) -> String {
     if !seconds.is_finite() {
@@ -368,39 +318,81 @@ pub struct ResultsInput<'a> {
     pub claims_file: Option<&'a Path>,
     /// The run directories, as named on the command line.
     pub dirs: &'a [PathBuf],
-    /// Commit and machine.
-    pub provenance: &'a Provenance,
+    /// The builds, machines and launches of the runs ([`RunBuilds::check`]).
+    pub builds: &'a RunBuilds,
 }
 
-/// Writes the results page `page` and its figures; returns the claims' outcomes.
-pub fn write_results(input: &ResultsInput, page: &Path) -> anyhow::Result<Vec<ClaimOutcome>> {
-    let merged = input.merged;
-    let a = input.analysis;
-    let sweep = &merged.sweep;
-    let fig_dir = figures_dir(page);
-    std::fs::create_dir_all(&fig_dir)
-        .with_context(|| format!("{}: cannot create", fig_dir.display()))?;
-    let fig_rel = fig_dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "results".into());
-    fn png<'a>(dir: &'a Path, name: &'a str) -> PlotOut<'a> {
+/// Where a page's figures go, and the plots that failed.
+struct Figures {
+    dir: PathBuf,
+    /// The directory as the page links it (relative to the page).
+    rel: String,
+    errors: Vec<String>,
+}
+
+impl Figures {
+    fn out<'a>(&'a self, name: &'a str) -> PlotOut<'a> {
         PlotOut {
-            dir,
+            dir: &self.dir,
             name,
             svg: false,
         }
     }
-    let colors = |m: &str| method_color(merged, m);
-    let mut plot_errors = vec![];
+
+    /// Links the figure `name` with `alt` text when `drawn`, else keeps the error.
+    fn link(&mut self, md: &mut String, name: &str, alt: &str, drawn: Result<(), String>) {
+        match drawn {
+            Ok(()) => {
+                let _ = writeln!(md, "![{alt}]({}/{name}.png)\n", self.rel);
+            }
+            Err(e) => self.errors.push(format!("{name}: {e}")),
+        }
+    }
+}
+
+/// Writes the results page `page` and its figures; returns the claims' outcomes.
+pub fn write_results(input: &ResultsInput, page: &Path) -> anyhow::Result<Vec<ClaimOutcome>> {
+    let fig_dir = figures_dir(page);
+    std::fs::create_dir_all(&fig_dir)
+        .with_context(|| format!("{}: cannot create", fig_dir.display()))?;
+    let mut figures = Figures {
+        rel: fig_dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "results".into()),
+        dir: fig_dir,
+        errors: vec![],
+    };
     let outcomes: Vec<ClaimOutcome> = input
         .claims
         .iter()
-        .map(|c| judge_claim(c, merged, input.settings))
+        .map(|c| judge_claim(c, input.merged, input.settings))
         .collect();
+    let mut md = page_header(input, page);
+    md.push_str(&provenance_table(input));
+    md.push_str(&changed_files_section(
+        input.builds,
+        &std::env::current_dir()?,
+    ));
+    if !outcomes.is_empty() {
+        md.push_str(&claims_section(input, &outcomes, &mut figures));
+    }
+    md.push_str(&summary_sections(input, &mut figures));
+    if !figures.errors.is_empty() {
+        let _ = writeln!(md, "## Plot errors\n");
+        for e in &figures.errors {
+            let _ = writeln!(md, "- {}", e.replace('\n', " "));
+        }
+    }
+    crate::runner::store::write_atomic(page, md.as_bytes())?;
+    Ok(outcomes)
+}
 
+/// The title, how the page was written and how to make it again, the mixed-builds mark and
+/// the claims file's notes.
+fn page_header(input: &ResultsInput, page: &Path) -> String {
     let mut md = String::new();
-    let _ = writeln!(md, "# Results: {}\n", sweep.name);
+    let _ = writeln!(md, "# Results: {}\n", input.merged.sweep.name);
     let dirs: Vec<String> = input.dirs.iter().map(|d| d.display().to_string()).collect();
     let claims_arg = input
         .claims_file
@@ -408,16 +400,26 @@ pub fn write_results(input: &ResultsInput, page: &Path) -> anyhow::Result<Vec<Cl
         .unwrap_or_default();
     let _ = writeln!(
         md,
-        "Written by `moc report {dirs}{claims_arg} --results {page}`. To regenerate the runs \
-         and this page: `moc run {manifest} --out NEW_DIR && moc report NEW_DIR{claims_arg} \
-         --results {page}` (`{manifest}` is the sweep's manifest as it read it).\n",
-        dirs = dirs.join(" --merge "),
-        page = page.display(),
-        manifest = Path::new(&dirs[0]).join("manifest.toml").display(),
+        "Written by `moc report {}{claims_arg} --results {}`. To regenerate the runs and this \
+         page from a clone: {}.\n",
+        dirs.join(" --merge "),
+        page.display(),
+        regeneration_command(input.builds, &input.dirs[0], &claims_arg, page),
     );
+    if input.builds.mixed() {
+        md.push_str(&mixed_warning(input.builds));
+    }
     if let Some(notes) = input.notes {
         let _ = writeln!(md, "{}\n", notes.trim());
     }
+    md
+}
+
+/// The provenance rows: the runs' commit and machines, the report's own tree, the sweep and
+/// its wall time, the reference method.
+fn provenance_table(input: &ResultsInput) -> String {
+    let merged = input.merged;
+    let sweep = &merged.sweep;
     let runs: Vec<&RunData> = merged.runs.values().collect();
     let done = runs.iter().filter(|r| r.finished()).count();
     let failed = runs
@@ -429,9 +431,30 @@ pub fn write_results(input: &ResultsInput, page: &Path) -> anyhow::Result<Vec<Cl
         .runs
         .first()
         .map_or((0, 0), |r| (r.eval_every, r.eval_episodes));
+    let machines: Vec<String> = input
+        .builds
+        .machines
+        .iter()
+        .map(|(m, n)| format!("{} ({n} {})", m.label(), runs_word(*n)))
+        .collect();
+    let report_tree = std::env::current_dir()
+        .map(|d| Build::of_checkout(&d))
+        .ok()
+        .filter(Build::has_commit)
+        .map_or("not a git checkout".into(), |b| format!("`{}`", b.label()));
+    let mut md = String::new();
     let _ = writeln!(md, "| | |\n|---|---|");
-    let _ = writeln!(md, "| commit | `{}` |", input.provenance.commit);
-    let _ = writeln!(md, "| machine | {} |", input.provenance.machine);
+    let _ = writeln!(md, "| commit | {} |", commit_row(input.builds));
+    let _ = writeln!(
+        md,
+        "| machine | {} |",
+        if machines.is_empty() {
+            "unknown (no run recorded one)".into()
+        } else {
+            machines.join("; ")
+        }
+    );
+    let _ = writeln!(md, "| report written in | {report_tree} |");
     let _ = writeln!(
         md,
         "| sweep | `{}`: {} tasks x {} methods x {} seeds = {} runs ({done} done, {failed} failed, {} unfinished); {}; evaluation every {} env steps (and at 0), {} episodes |",
@@ -454,117 +477,118 @@ pub fn write_results(input: &ResultsInput, page: &Path) -> anyhow::Result<Vec<Cl
             .as_deref()
             .map_or("none".to_string(), |r| format!("`{r}`"))
     );
+    md
+}
 
-    if !outcomes.is_empty() {
-        let _ = writeln!(md, "## Claims\n");
+/// The claims' table, then each claim's verdict, rule and figure.
+fn claims_section(
+    input: &ResultsInput,
+    outcomes: &[ClaimOutcome],
+    figures: &mut Figures,
+) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "## Claims\n");
+    if input.builds.mixed() {
+        md.push_str(&mixed_warning(input.builds));
+    }
+    let _ = writeln!(
+        md,
+        "Each verdict is decided by 95% stratified-bootstrap intervals only (50,000 \
+         replicates): `beats` holds when every P(method > other) interval lies above 0.5 and \
+         does not hold when one lies at or below 0.5; `at-least` holds when the IQM interval \
+         lies at or above the level and does not hold when it lies below. Otherwise the \
+         claim is inconclusive.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| claim | verdict | evidence | metric | tasks |\n|---|---|---|---|---|"
+    );
+    for o in outcomes {
+        let c = o.claim();
+        let (evidence, tasks) = match o {
+            ClaimOutcome::Judged(j) => (evidence_text(j), j.tasks.join(", ")),
+            ClaimOutcome::NotJudged(_, why) => (why.clone(), c.tasks.join(", ")),
+        };
         let _ = writeln!(
             md,
-            "Each verdict is decided by 95% stratified-bootstrap intervals only (50,000 \
-             replicates): `beats` holds when every P(method > other) interval lies above 0.5 and \
-             does not hold when one lies at or below 0.5; `at-least` holds when the IQM interval \
-             lies at or above the level and does not hold when it lies below. Otherwise the \
-             claim is inconclusive.\n"
+            "| {} | **{}** | {} | {} | {} |",
+            c.id,
+            o.label(),
+            evidence.replace('|', "\\|"),
+            c.metric.name(),
+            if tasks.is_empty() { "all" } else { &tasks }
         );
-        let _ = writeln!(
-            md,
-            "| claim | verdict | evidence | metric | tasks |\n|---|---|---|---|---|"
-        );
-        for o in &outcomes {
-            let c = o.claim();
-            let (evidence, tasks) = match o {
-                ClaimOutcome::Judged(j) => (evidence_text(j), j.tasks.join(", ")),
-                ClaimOutcome::NotJudged(_, why) => (why.clone(), c.tasks.join(", ")),
-            };
-            let _ = writeln!(
-                md,
-                "| {} | **{}** | {} | {} | {} |",
-                c.id,
-                o.label(),
-                evidence.replace('|', "\\|"),
-                c.metric.name(),
-                if tasks.is_empty() { "all" } else { &tasks }
-            );
-        }
-        md.push('\n');
-        for o in &outcomes {
-            let c = o.claim();
-            let _ = writeln!(md, "### Claim {}: {}\n", c.id, c.text);
-            match o {
-                ClaimOutcome::Judged(j) => {
-                    let _ = writeln!(
-                        md,
-                        "**{}** ({}): {} ({} on {}).\n",
-                        j.verdict.label(),
-                        rule_text(j),
-                        evidence_text(j),
-                        c.metric.name(),
-                        j.tasks.join(", ")
-                    );
-                    let name = format!("claim-{}", file_stem(&c.id));
-                    let title = format!("Claim {}: {}", c.id, j.verdict.label());
-                    let text =
-                        format!("{} ({} on {})", c.text, c.metric.name(), j.tasks.join(", "));
-                    match plots::claim_figure(
-                        png(&fig_dir, &name),
-                        &title,
-                        &text,
-                        &claim_panels(j, merged, input.settings),
-                    ) {
-                        Ok(()) => {
-                            let _ = writeln!(md, "![claim {}]({fig_rel}/{name}.png)\n", c.id);
-                        }
-                        Err(e) => plot_errors.push(format!("{name}: {e}")),
-                    }
-                }
-                ClaimOutcome::NotJudged(_, why) => {
-                    let _ = writeln!(md, "**not judged**: {why}.\n");
-                }
+    }
+    md.push('\n');
+    for o in outcomes {
+        let c = o.claim();
+        let _ = writeln!(md, "### Claim {}: {}\n", c.id, c.text);
+        match o {
+            ClaimOutcome::Judged(j) => {
+                let tasks = j.tasks.join(", ");
+                let _ = writeln!(
+                    md,
+                    "**{}** ({}): {} ({} on {tasks}).\n",
+                    j.verdict.label(),
+                    rule_text(j),
+                    evidence_text(j),
+                    c.metric.name(),
+                );
+                let name = format!("claim-{}", file_stem(&c.id));
+                let title = format!("Claim {}: {}", c.id, j.verdict.label());
+                let text = format!("{} ({} on {tasks})", c.text, c.metric.name());
+                let panels = claim_panels(j, input.merged, input.settings);
+                let drawn = plots::claim_figure(figures.out(&name), &title, &text, &panels);
+                figures.link(&mut md, &name, &format!("claim {}", c.id), drawn);
+            }
+            ClaimOutcome::NotJudged(_, why) => {
+                let _ = writeln!(md, "**not judged**: {why}.\n");
             }
         }
     }
+    md
+}
 
+/// The summary over all tasks with the performance profiles, then each task's tables and
+/// learning curves.
+fn summary_sections(input: &ResultsInput, figures: &mut Figures) -> String {
+    let a = input.analysis;
+    let colors = |m: &str| method_color(input.merged, m);
+    let mut md = String::new();
     let _ = writeln!(md, "## Summary over all tasks\n\n{}\n", tables::LEGEND);
+    if input.builds.mixed() {
+        md.push_str(&mixed_warning(input.builds));
+    }
     md.push_str(&tables::against_reference(a));
     md.push_str(&tables::aggregate_tables(a, "###"));
     if !a.aggregate.is_empty() {
-        match plots::profiles(
-            png(&fig_dir, "profiles"),
+        let drawn = plots::profiles(
+            figures.out("profiles"),
             a.tasks.len(),
             &a.aggregate,
             &colors,
-        ) {
-            Ok(()) => {
-                let _ = writeln!(
-                    md,
-                    "Performance profiles (fraction of runs above each score, 95% CI):\n\n![performance profiles]({fig_rel}/profiles.png)\n"
-                );
-            }
-            Err(e) => plot_errors.push(format!("profiles: {e}")),
+        );
+        if drawn.is_ok() {
+            let _ = writeln!(
+                md,
+                "Performance profiles (fraction of runs above each score, 95% CI):\n"
+            );
         }
+        figures.link(&mut md, "profiles", "performance profiles", drawn);
     }
     for t in &a.per_task {
         let _ = writeln!(md, "## Task `{}`\n", t.task);
         md.push_str(&tables::task_tables(t, a.reference.as_deref(), "###"));
         let name = format!("curves-{}", file_stem(&t.task));
-        match plots::curves(png(&fig_dir, &name), &t.task, &t.curves, &colors) {
-            Ok(()) => {
-                let _ = writeln!(
-                    md,
-                    "![learning curves of {}]({fig_rel}/{name}.png)\n",
-                    t.task
-                );
-            }
-            Err(e) => plot_errors.push(format!("{name}: {e}")),
-        }
+        let drawn = plots::curves(figures.out(&name), &t.task, &t.curves, &colors);
+        figures.link(
+            &mut md,
+            &name,
+            &format!("learning curves of {}", t.task),
+            drawn,
+        );
     }
-    if !plot_errors.is_empty() {
-        let _ = writeln!(md, "## Plot errors\n");
-        for e in &plot_errors {
-            let _ = writeln!(md, "- {}", e.replace('\n', " "));
-        }
-    }
-    crate::runner::store::write_atomic(page, md.as_bytes())?;
-    Ok(outcomes)
+    md
 }
 
 #[cfg(test)]

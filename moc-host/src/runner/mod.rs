@@ -14,6 +14,7 @@
 //! DIR/runs/ID/visits.jsonl   sampled state snapshots (steps) and planned goals (episodes)
 //! DIR/runs/ID/checkpoint.json  last checkpoint (atomic)
 //! DIR/runs/ID/status.json    running / done / failed (+ diagnostic)
+//! DIR/runs/ID/provenance.json  commit, version, machine and launch of each (re)start
 //! ```
 
 pub mod manifest;
@@ -30,6 +31,7 @@ use rayon::prelude::*;
 
 use self::manifest::RunPlan;
 use self::store::{RunState, write_atomic};
+use crate::provenance::{Launch, Session};
 use crate::runlog::{RunLog, VisitSampling};
 use crate::train as trainer;
 
@@ -203,6 +205,8 @@ pub fn run_sweep(p: &Prepared, out: &Path, opts: &RunOptions) -> anyhow::Result<
         }
     }
     init_out_dir(p, out)?;
+    let manifest = (p.file != QUICKSTART_FILE).then(|| Path::new(&p.file));
+    let launch = Launch::of_manifest(manifest, Some(opts.jobs));
 
     let multi = MultiProgress::new();
     let overall = multi.add(ProgressBar::new(selected.len() as u64));
@@ -221,7 +225,7 @@ pub fn run_sweep(p: &Prepared, out: &Path, opts: &RunOptions) -> anyhow::Result<
             .par_iter()
             .map(|plan| {
                 let spec = &p.specs[&plan.task];
-                let outcome = run_one(plan, spec, &runs_dir.join(&plan.id), &multi);
+                let outcome = run_one(plan, spec, &runs_dir.join(&plan.id), &multi, &launch);
                 overall.inc(1);
                 (plan.id.clone(), outcome)
             })
@@ -287,7 +291,13 @@ pub fn panic_message(p: &Box<dyn std::any::Any + Send>) -> String {
     }
 }
 
-fn run_one(plan: &RunPlan, spec: &EnvSpec, dir: &Path, multi: &MultiProgress) -> Outcome {
+fn run_one(
+    plan: &RunPlan,
+    spec: &EnvSpec,
+    dir: &Path,
+    multi: &MultiProgress,
+    launch: &Launch,
+) -> Outcome {
     match store::read_status(dir) {
         Ok(Some(s)) if s.state == RunState::Done => return Outcome::Skipped,
         Ok(_) => {}
@@ -300,7 +310,7 @@ fn run_one(plan: &RunPlan, spec: &EnvSpec, dir: &Path, multi: &MultiProgress) ->
             .progress_chars("=> "),
     );
     bar.set_prefix(plan.id.chars().take(40).collect::<String>());
-    let result = catch_unwind(AssertUnwindSafe(|| execute(plan, spec, dir, &bar)))
+    let result = catch_unwind(AssertUnwindSafe(|| execute(plan, spec, dir, &bar, launch)))
         .unwrap_or_else(|p| Err(anyhow::anyhow!("panicked: {}", panic_message(&p))));
     bar.finish_and_clear();
     multi.remove(&bar);
@@ -317,7 +327,13 @@ fn run_one(plan: &RunPlan, spec: &EnvSpec, dir: &Path, multi: &MultiProgress) ->
     }
 }
 
-fn execute(plan: &RunPlan, spec: &EnvSpec, dir: &Path, bar: &ProgressBar) -> anyhow::Result<()> {
+fn execute(
+    plan: &RunPlan,
+    spec: &EnvSpec,
+    dir: &Path,
+    bar: &ProgressBar,
+    launch: &Launch,
+) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     write_atomic(
         &dir.join("run.json"),
@@ -328,6 +344,9 @@ fn execute(plan: &RunPlan, spec: &EnvSpec, dir: &Path, bar: &ProgressBar) -> any
         serde_json::to_string_pretty(spec)?.as_bytes(),
     )?;
     let resume = store::read_checkpoint(dir)?;
+    let from_env_steps = resume.as_ref().map_or(0, |c| c.checkpoint.env_steps);
+    let session = Session::now(from_env_steps, launch.clone());
+    store::record_session(dir, session, resume.is_some())?;
     if let Some(c) = &resume {
         // Said in the log too (a Slurm task's log has no progress bars).
         let line = format!(

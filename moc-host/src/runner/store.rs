@@ -1,5 +1,5 @@
-//! A run directory's own files: `status.json` and `checkpoint.json` (atomic writes through
-//! `crate::fsutil`). A file that exists but cannot be read is an error, never taken for a
+//! A run directory's own files: `status.json`, `checkpoint.json` and `provenance.json`
+//! (atomic writes through `crate::fsutil`). A file that exists but cannot be read is an error, never taken for a
 //! missing one (a run does not silently start over).
 
 use std::path::Path;
@@ -7,6 +7,7 @@ use std::path::Path;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
+use crate::provenance::{RunProvenance, Session};
 use crate::runlog::LogPosition;
 use crate::train::Checkpoint;
 
@@ -14,6 +15,8 @@ use crate::train::Checkpoint;
 pub const STATUS_FILE: &str = "status.json";
 /// File name of a run's checkpoint.
 pub const CHECKPOINT_FILE: &str = "checkpoint.json";
+/// File name of a run's provenance (the binary, machine and launch of each session).
+pub const PROVENANCE_FILE: &str = "provenance.json";
 
 /// [`crate::fsutil::write_atomic`], with the path in the error.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
@@ -124,4 +127,31 @@ pub fn write_checkpoint(
 ) -> anyhow::Result<()> {
     let file = CheckpointFileRef { log, checkpoint };
     write_atomic(&dir.join(CHECKPOINT_FILE), &serde_json::to_vec(&file)?)
+}
+
+/// The run's provenance, `None` if it has none (a run from before provenance was recorded).
+pub fn read_provenance(dir: &Path) -> anyhow::Result<Option<RunProvenance>> {
+    let path = dir.join(PROVENANCE_FILE);
+    read_if_exists(&path)?
+        .map(|bytes| {
+            serde_json::from_slice(&bytes)
+                .with_context(|| format!("{}: unreadable provenance", path.display()))
+        })
+        .transpose()
+}
+
+/// Records that `session` starts work on the run in `dir`: added after the earlier sessions
+/// when it continues from a checkpoint (`continues`), else the run's only session (a run that
+/// starts over keeps nothing of the earlier ones).
+pub fn record_session(dir: &Path, session: Session, continues: bool) -> anyhow::Result<()> {
+    let mut provenance = if continues {
+        read_provenance(dir)?.unwrap_or_default()
+    } else {
+        RunProvenance::default()
+    };
+    provenance.sessions.push(session);
+    write_atomic(
+        &dir.join(PROVENANCE_FILE),
+        serde_json::to_string_pretty(&provenance)?.as_bytes(),
+    )
 }

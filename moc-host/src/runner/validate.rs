@@ -17,6 +17,9 @@ use crate::train::{PartKind, RunSpec, build_learners};
 
 /// A manifest validated and expanded, with each task's env spec.
 pub struct Prepared {
+    /// The manifest's file as named (`QUICKSTART_FILE` for the built-in one): the runs'
+    /// provenance records it.
+    pub file: String,
     /// The manifest.
     pub manifest: Manifest,
     /// Its expansion.
@@ -47,6 +50,7 @@ pub fn prepare(file: &str, text: &str, base: &Path) -> Result<Prepared, Manifest
     }
     let expanded = manifest.expand();
     Ok(Prepared {
+        file: file.to_string(),
         manifest,
         expanded,
         specs,
