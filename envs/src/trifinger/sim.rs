@@ -642,6 +642,56 @@ mod tests {
         }
     }
 
+    /// A block launched along the table slows down at a constant rate while it slides, then
+    /// stops: Coulomb friction with the reference's coefficients, the block's 1.0
+    /// (`Cuboid(lateral_friction=1)`) times the table's 0.5 (PyBullet's default), multiplied
+    /// as Bullet combines them: mu g = 4.905 m/s^2. Rapier's contact solver decelerates the
+    /// block at 0.937 of that (measured: 0.01838 m/s per 4 ms step whatever the solver
+    /// iterations, 4 or 20), so the band is [0.92, 0.96] of Coulomb's rate; a block or table
+    /// friction 10% off the reference's moves it out (0.84 or 1.03). The expected rate uses
+    /// the reference's numbers, not this file's constants, or a changed constant would move
+    /// both sides.
+    #[test]
+    fn a_sliding_block_slows_down_as_coulomb_friction_with_the_reference_coefficients() {
+        use super::super::task::{BLOCK_HALF, BLOCK_MASS};
+        const CAUSALWORLD_BLOCK_FRICTION: f32 = 1.0;
+        const PYBULLET_DEFAULT_FRICTION: f32 = 0.5;
+        let v0 = 0.4f32;
+        let start = Vector::new(-0.06, 0.0, BLOCK_HALF);
+        let mut block = BlockInit::at_rest(start, Rotation::IDENTITY, [BLOCK_HALF; 3], BLOCK_MASS);
+        block.linvel = Vector::new(v0, 0.0, 0.0);
+        let mut sim = Sim::new(
+            &std::array::from_fn(|k| robot::REST_POSE[k % 3]),
+            &[0.0; 9],
+            &[block],
+            SimParams {
+                solver_iterations: super::super::DEFAULT_SOLVER_ITERATIONS,
+            },
+        );
+        let coulomb = CAUSALWORLD_BLOCK_FRICTION * PYBULLET_DEFAULT_FRICTION * -GRAVITY;
+        // Sliding lasts about v0 / (mu g) = 0.08 s = 20 steps: read steps 3 and 13.
+        sim.step(3);
+        let early = sim.block_state(0).2.x;
+        sim.step(10);
+        let late = sim.block_state(0).2.x;
+        let ratio = (early - late) / (10.0 * DT) / coulomb;
+        assert!(
+            (0.92..=0.96).contains(&ratio),
+            "deceleration {ratio} of Coulomb's {coulomb} m/s^2 (v {early} -> {late})"
+        );
+        sim.step(100);
+        let (p, rotation, v, w) = sim.block_state(0);
+        assert!(
+            v.length() < 1e-3 && w.length() < 1e-2,
+            "at rest: v {v}, w {w}"
+        );
+        assert!(
+            rotation.angle_between(Rotation::IDENTITY) < 0.01,
+            "did not tip"
+        );
+        assert!(p.x > start.x && p.y.abs() < 1e-3, "slid straight: {p}");
+    }
+
     #[test]
     fn groups_leave_out_only_upper_link_and_wall_pairs() {
         let other = InteractionGroups::all();
