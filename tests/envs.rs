@@ -443,6 +443,11 @@ fn causalworld_and_paper_settings() {
 /// Success of the scripted controller on tasks from the env's own sampler (goals resampled
 /// every episode, CausalWorld's other defaults: skip_frame 10, normalised observations).
 fn scripted(task: Task, episodes: u64) -> Vec<scripted::Outcome> {
+    scripted_with(task, episodes, scripted::Grip::SCRIPTED)
+}
+
+/// [`scripted`] with another grip.
+fn scripted_with(task: Task, episodes: u64, grip: scripted::Grip) -> Vec<scripted::Outcome> {
     let config = TriFingerConfig {
         goal_resample_every: Some(1),
         ..TriFingerConfig::default()
@@ -452,7 +457,7 @@ fn scripted(task: Task, episodes: u64) -> Vec<scripted::Outcome> {
     (0..episodes)
         .map(|k| {
             let t = env.sample_task(&mut rng);
-            let out = scripted::run_episode(&mut env, k, &t).unwrap();
+            let out = scripted::run_episode_with(&mut env, k, &t, grip).unwrap();
             if std::env::var("SCRIPT_DEBUG").is_ok() {
                 eprintln!("{task:?} {k}: {out:?} task {t:?}");
             }
@@ -465,10 +470,29 @@ fn successes(outs: &[scripted::Outcome]) -> usize {
     outs.iter().filter(|o| o.success).count()
 }
 
+/// Every picked block ends at its goal: fractional success >= 0.99 in each episode (0.992 to
+/// 1.0 measured at the scripted grip's lift press, 8 mm into the faces). The press is what
+/// holds it there: with none the block sags below its goal (0.905 to 0.988, mean 0.93, on the
+/// same tasks), and a harder squeeze tilts it (0.983 to 0.997 at 10 mm, 0.975 to 0.979 at
+/// 12 mm). Presses of 2 to 6 mm pick as well as 8 mm (1.0): this test does not tell them apart.
 #[test]
 fn scripted_picking() {
     let outs = scripted(Task::Picking, 4);
-    assert!(successes(&outs) >= 4, "{outs:?}");
+    assert!(
+        outs.iter()
+            .all(|o| o.success && o.fractional_success >= 0.99),
+        "{outs:?}"
+    );
+    let no_press = scripted::Grip {
+        lift_press: 0.0,
+        ..scripted::Grip::SCRIPTED
+    };
+    let loose = scripted_with(Task::Picking, 4, no_press);
+    let mean = loose.iter().map(|o| o.fractional_success).sum::<f32>() / loose.len() as f32;
+    assert!(
+        mean < 0.95,
+        "without a press the block still reaches {mean}: {loose:?}"
+    );
 }
 
 #[test]

@@ -269,8 +269,35 @@ const LIFT_PRESS: f32 = 0.008;
 /// Grip of a block slid along the floor.
 const SLIDE_PRESS: f32 = 0.006;
 
+/// How far the fingertip targets go into the faces of a gripped block (m).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Grip {
+    /// A carried block (picking, pick_and_place, stacking2).
+    pub lift_press: f32,
+    /// A block slid along the floor (pushing).
+    pub slide_press: f32,
+}
+
+impl Grip {
+    /// The scripted controller's grip.
+    pub const SCRIPTED: Grip = Grip {
+        lift_press: LIFT_PRESS,
+        slide_press: SLIDE_PRESS,
+    };
+}
+
 /// Runs one episode of the scripted controller of the env's task on `task`.
 pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Outcome> {
+    run_episode_with(env, seed, task, Grip::SCRIPTED)
+}
+
+/// [`run_episode`] with another grip (to measure what the press does).
+pub fn run_episode_with(
+    env: &mut TriFinger,
+    seed: u64,
+    task: &TaskSpec,
+    grip: Grip,
+) -> Result<Outcome> {
     env.reset(seed, task)?;
     let goals = env.goal_points();
     let goal_yaw = task::yaw_of(env.goal_shapes()[0].rotation);
@@ -284,7 +311,7 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
             let g = goals[0];
             let path = [lift(p, BLOCK_HALF + 0.01), lift(g, BLOCK_HALF + 0.01), g];
             let how = Carry {
-                press: SLIDE_PRESS,
+                press: grip.slide_press,
                 turn: quarter_turn(yaw, goal_yaw),
                 avoid: &[],
                 skip: None,
@@ -297,7 +324,7 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
             let roles = assign(p, yaw, &[], None);
             d.go(0.8, raised(tips_of(p, &roles, -OPEN_GAP)))?;
             d.go(0.6, tips_of(p, &roles, -OPEN_GAP))?;
-            d.go(0.6, tips_of(p, &roles, LIFT_PRESS))?;
+            d.go(0.6, tips_of(p, &roles, grip.lift_press))?;
             let g = goals[0];
             d.go(2.0, d.tips.map(|t| t + (g - p)))?;
         }
@@ -317,7 +344,7 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
             };
             // Slowly down to the goal: the two sides of a pinch lag differently and twist it.
             let how = Carry {
-                press: LIFT_PRESS,
+                press: grip.lift_press,
                 turn: quarter_turn(yaw, goal_yaw),
                 avoid: &avoid,
                 skip,
@@ -341,7 +368,7 @@ pub fn run_episode(env: &mut TriFinger, seed: u64, task: &TaskSpec) -> Result<Ou
                 let path = [lift(p, CARRY_HEIGHT), lift(g, CARRY_HEIGHT), g];
                 let avoid = toward(&d, k);
                 let how = Carry {
-                    press: LIFT_PRESS,
+                    press: grip.lift_press,
                     turn: quarter_turn(yaw, goal_yaw),
                     avoid: &avoid,
                     skip: None,
