@@ -212,19 +212,26 @@ def test_a_panic_is_a_runtime_error_not_a_crash():
 
 
 def test_episode_length_truncates_and_a_wrapper_sees_moc_episodes():
-    # moc's own truncation (no TimeLimit): the config's episode_length ends the episode at
-    # step 5 and not before; a Gymnasium wrapper's episode statistics are moc's rewards.
-    env = gym.wrappers.RecordEpisodeStatistics(moc.make("classic/pendulum", episode_length=5))
-    env.reset(seed=0)
-    total = 0.0
-    for t in range(1, 6):
-        _, reward, terminated, truncated, info = env.step(np.zeros(1, dtype=np.float32))
-        total += reward
+    # moc's own truncation (moc.make adds no TimeLimit): the config's episode_length ends the
+    # episode at step 5 and not before, as the Rust env does (`moc env trace`, same seed and
+    # actions); a Gymnasium wrapper's episode statistics are the Rust env's rewards, not only
+    # what this env handed it (halving every reward in MocEnv.step fails here).
+    env = moc.make("classic/pendulum", episode_length=5)
+    assert not isinstance(env, gym.wrappers.TimeLimit)
+    trace = rust_trace("classic/pendulum", steps=5, seed=0, config={"episode_length": 5})
+    steps = [e for e in trace if e["event"] == "step"]
+    assert len(steps) == 5 and [e["truncated"] for e in steps] == [False] * 4 + [True]
+    wrapped = gym.wrappers.RecordEpisodeStatistics(env)
+    wrapped.reset(seed=trace[0]["seed"])
+    for t, e in enumerate(steps, 1):
+        _, reward, terminated, truncated, info = wrapped.step(hex_f32(e["action"]))
+        assert bits(reward) == hex_f32(e["reward"]).tobytes(), t
         assert not terminated, t
         assert truncated == (t == 5), t
+    rust_return = sum(float(hex_f32(e["reward"])[0]) for e in steps)
     assert info["episode"]["l"] == 5
-    assert info["episode"]["r"] == pytest.approx(total)
-    assert total < 0.0  # Pendulum's cost of a hanging pendulum
+    assert info["episode"]["r"] == pytest.approx(rust_return)
+    assert rust_return < 0.0  # Pendulum's cost
 
 
 SHARED_ENV_THREADS = """
