@@ -108,14 +108,6 @@ impl RunBuilds {
         }
         Ok(builds)
     }
-
-    /// The one commit of the runs, when one build with a known commit made them all.
-    fn single_commit(&self) -> Option<&Build> {
-        match &self.groups[..] {
-            [(Some(b), _)] if b.has_commit() => Some(b),
-            _ => None,
-        }
-    }
 }
 
 /// The loud mark of a page whose runs come from several builds (`--mixed-commits`).
@@ -283,12 +275,7 @@ pub fn changed_files_section(builds: &RunBuilds, checkout: &Path) -> String {
         }
         md.push('\n');
     }
-    if builds.single_commit().is_none()
-        && builds
-            .groups
-            .iter()
-            .all(|(b, _)| !b.as_ref().is_some_and(Build::has_commit))
-    {
+    if md.is_empty() {
         let _ = writeln!(
             md,
             "**Files changed since the runs' commit**: unknown (no run names its commit).\n"
