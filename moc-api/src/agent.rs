@@ -211,8 +211,82 @@ pub fn gae(
     (adv, returns)
 }
 
+/// The adjoint of [`gae`]: given `d_adv = dL/dA_t` per row, `dL/dr_t` per row.
+///
+/// GAE is linear in the rewards: `A_t = sum_{k >= t} (gamma lambda)^{k - t} delta_k` up to the
+/// first episode end at or after `t`, and `delta_k` holds `r_k` with weight 1, so
+/// `dL/dr_k = sum_{t <= k} (gamma lambda)^{k - t} dL/dA_t` over the rows of `k`'s episode up to
+/// `k`: the forward recursion `acc_k = dL/dA_k + gamma lambda carry_{k-1} acc_{k-1}`, where
+/// `carry_{k-1}` is 0 after a termination or truncation at `k - 1`. A gradient of the returns
+/// `R_t = A_t + V(s_t)` (values constant) adds to `d_adv` unchanged.
+pub fn gae_adjoint(
+    d_adv: &[f32],
+    terminated: &[bool],
+    truncated: &[bool],
+    n_envs: usize,
+    gamma: f32,
+    lambda: f32,
+) -> Vec<f32> {
+    let n = d_adv.len();
+    assert!(
+        n_envs > 0 && n.is_multiple_of(n_envs),
+        "gae_adjoint: rollout size {n} vs n_envs {n_envs}"
+    );
+    let mut d_rewards = vec![0.0f32; n];
+    for e in 0..n_envs {
+        let mut acc = 0.0f32;
+        for t in 0..n / n_envs {
+            let i = t * n_envs + e;
+            acc = d_adv[i] + acc;
+            d_rewards[i] = acc;
+            let carry = if terminated[i] || truncated[i] {
+                0.0
+            } else {
+                1.0
+            };
+            acc *= gamma * lambda * carry;
+        }
+    }
+    d_rewards
+}
+
 /// Named scalar metrics of one update (losses, KL, clip fraction, ...).
 pub type LearnStats = BTreeMap<String, f64>;
+
+/// The agent's inner loss on a rollout at given parameters and its gradients
+/// ([`Agent::inner_gradient`]): what MOC's unrolled outer step differentiates through.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct InnerGradient {
+    /// `J_inner(phi)` on the rollout.
+    pub loss: f32,
+    /// `dJ_inner/dphi`, flat in the order of [`Agent::parameters`].
+    pub parameters: Vec<f32>,
+    /// `dJ_inner/dr_t` per row of the rollout (the reward curriculum's `F` enters the rewards,
+    /// so this is also `dJ_inner/dF_t`).
+    pub rewards: Vec<f32>,
+    /// `dJ_inner/dc_t`, `[n * context_dim]`, per row of the rollout.
+    pub contexts: Vec<f32>,
+}
+
+/// The agent's optimiser as a frozen diagonal preconditioner ([`Agent::preconditioner`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Preconditioner {
+    /// `P` per parameter (flat, the order of [`Agent::parameters`]): for Adam
+    /// `1 / (sqrt(v_hat) + eps)` of its current second moments.
+    pub diagonal: Vec<f32>,
+    /// What one update moves along `-P dJ/dphi`: the learning rate times the optimiser steps
+    /// of one [`Agent::learn`] on a rollout of the given size.
+    pub step_size: f32,
+}
+
+/// The error of an [`Agent`] method the agent does not implement for MOC's unrolled outer
+/// step (`outer = "unrolled"`).
+pub fn unrolled_unsupported(agent: &str, method: &str) -> crate::MocError {
+    crate::MocError::invalid(format!(
+        "agent {agent} does not support the unrolled outer step (Agent::{method}); use moc's \
+         outer = \"first-order\""
+    ))
+}
 
 /// The differentiable critic MOC's outer objective needs.
 ///
@@ -318,6 +392,64 @@ pub trait Agent: Send {
 
     /// Restores a state written by [`Agent::save`].
     fn load(&mut self, bytes: &[u8]) -> Result<()>;
+
+    /// The agent's name in error messages (default: its Rust type).
+    fn name(&self) -> &str {
+        std::any::type_name::<Self>()
+    }
+
+    // The unrolled outer step of MOC (`outer = "unrolled"`): a virtual update
+    // `phi' = phi - eta P dJ_inner/dphi` and gradients through it. An agent without these
+    // methods keeps working with the first-order outer step; each default is a clear error.
+
+    /// The learnable parameters `phi`, flat (the order every method below uses).
+    fn parameters(&self) -> Result<Vec<f32>> {
+        Err(unrolled_unsupported(self.name(), "parameters"))
+    }
+
+    /// Replaces the learnable parameters by `phi` (same length and order as
+    /// [`Agent::parameters`]); the optimiser state is unchanged.
+    fn set_parameters(&mut self, phi: &[f32]) -> Result<()> {
+        let _ = phi;
+        Err(unrolled_unsupported(self.name(), "set_parameters"))
+    }
+
+    /// The inner loss `J_inner` that [`Agent::learn`] minimises, on the whole `rollout` as one
+    /// batch at parameters `phi`, with its gradients in `phi` and in the curriculum's outputs
+    /// per row: the rewards (which carry `F`) and the contexts. The rollout's collection-time
+    /// `log_probs` and `values` are constants.
+    fn inner_gradient(&self, phi: &[f32], rollout: &Rollout) -> Result<InnerGradient> {
+        let _ = (phi, rollout);
+        Err(unrolled_unsupported(self.name(), "inner_gradient"))
+    }
+
+    /// The critic with parameters `phi` instead of the agent's own (the critic of the
+    /// virtually updated agent).
+    fn critic_at(&self, phi: &[f32]) -> Result<Box<dyn Critic>> {
+        let _ = phi;
+        Err(unrolled_unsupported(self.name(), "critic_at"))
+    }
+
+    /// `dJ/dphi` of an outer objective at parameters `phi`: `objective` gets the critic at
+    /// `phi` with the parameters tracked by autodiff and returns the scalar `J` (`[1]`).
+    fn objective_parameter_gradient(
+        &self,
+        phi: &[f32],
+        objective: &mut dyn FnMut(&dyn Critic) -> Result<Tensor<1>>,
+    ) -> Result<Vec<f32>> {
+        let _ = (phi, objective);
+        Err(unrolled_unsupported(
+            self.name(),
+            "objective_parameter_gradient",
+        ))
+    }
+
+    /// The optimiser's current state as a frozen diagonal preconditioner, with the step size
+    /// of one [`Agent::learn`] on `rollout_len` transitions.
+    fn preconditioner(&self, rollout_len: usize) -> Result<Preconditioner> {
+        let _ = rollout_len;
+        Err(unrolled_unsupported(self.name(), "preconditioner"))
+    }
 }
 
 /// A builder of agents: the `#[typetag::serde]` config a manifest names by `type`.
@@ -328,4 +460,119 @@ pub trait AgentConfig: Send + Sync + std::fmt::Debug {
 
     /// Applies a `key=value` override (the CLI's `--set`); an unknown key lists the valid ones.
     fn set(&mut self, key: &str, value: &str) -> Result<()>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::{device, tensor1, to_vec};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// GAE on tensors, one row at a time: the autodiff reference of [`gae_adjoint`].
+    #[allow(clippy::too_many_arguments)]
+    fn gae_tensor(
+        rewards: &Tensor<1>,
+        values: &[f32],
+        terminated: &[bool],
+        truncated: &[bool],
+        truncation_values: &[f32],
+        last_values: &[f32],
+        n_envs: usize,
+        gamma: f32,
+        lambda: f32,
+    ) -> Vec<Tensor<1>> {
+        let n = values.len();
+        let dev = rewards.device();
+        let mut adv: Vec<Option<Tensor<1>>> = vec![None; n];
+        for e in 0..n_envs {
+            let mut next: Option<Tensor<1>> = None;
+            for t in (0..n / n_envs).rev() {
+                let i = t * n_envs + e;
+                let r = rewards.clone().slice(i..i + 1);
+                let (bootstrap, carry) = if terminated[i] {
+                    (0.0, false)
+                } else if truncated[i] {
+                    (gamma * truncation_values[i], false)
+                } else if t + 1 == n / n_envs {
+                    (gamma * last_values[e], true)
+                } else {
+                    (gamma * values[i + n_envs], true)
+                };
+                let delta = r + tensor1(vec![bootstrap - values[i]], &dev);
+                let a = match (&next, carry) {
+                    (Some(a_next), true) => delta + a_next.clone() * (gamma * lambda),
+                    _ => delta,
+                };
+                next = Some(a.clone());
+                adv[i] = Some(a);
+            }
+        }
+        adv.into_iter().map(|a| a.expect("every row")).collect()
+    }
+
+    /// Catches a GAE adjoint that drops the episode-end mask (gradient leaking across an
+    /// episode boundary), runs backwards, or has the wrong power of `gamma lambda`: every
+    /// entry of `dL/dr` against burn's autodiff through GAE, for
+    /// `L = sum w_t A_t + sum u_t R_t` on 3 copies x 9 steps with terminations and truncations
+    /// inside the rollout.
+    #[test]
+    fn the_gae_adjoint_is_autodiff_through_gae() {
+        let (n_envs, n_steps, gamma, lambda) = (3, 9, 0.9, 0.8);
+        let n = n_envs * n_steps;
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut draw =
+            |k: usize| -> Vec<f32> { (0..k).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let (rewards, values, trunc_v, last, w, u) =
+            (draw(n), draw(n), draw(n), draw(n_envs), draw(n), draw(n));
+        let terminated: Vec<bool> = (0..n).map(|i| i == 7 || i == 14 || i == 19).collect();
+        let truncated: Vec<bool> = (0..n).map(|i| i == 10 || i == 21).collect();
+        let trunc_v: Vec<f32> = (0..n)
+            .map(|i| if truncated[i] { trunc_v[i] } else { 0.0 })
+            .collect();
+        let dev = device();
+        let r = tensor1(rewards.clone(), &dev).require_grad();
+        let adv = gae_tensor(
+            &r,
+            &values,
+            &terminated,
+            &truncated,
+            &trunc_v,
+            &last,
+            n_envs,
+            gamma,
+            lambda,
+        );
+        let (want_adv, _) = gae(
+            &rewards,
+            &values,
+            &terminated,
+            &truncated,
+            &trunc_v,
+            &last,
+            n_envs,
+            gamma,
+            lambda,
+        );
+        let mut loss = tensor1(vec![0.0], &dev);
+        for (i, a) in adv.into_iter().enumerate() {
+            let got = to_vec(a.clone())[0];
+            assert!(
+                (got - want_adv[i]).abs() < 1e-5,
+                "A[{i}]: {got} vs {}",
+                want_adv[i]
+            );
+            let ret = a.clone() + tensor1(vec![values[i]], &dev);
+            loss = loss + a * w[i] + ret * u[i];
+        }
+        let want = to_vec(r.grad(&loss.backward()).expect("rewards get a gradient"));
+        let upstream: Vec<f32> = w.iter().zip(&u).map(|(a, b)| a + b).collect();
+        let got = gae_adjoint(&upstream, &terminated, &truncated, n_envs, gamma, lambda);
+        for (i, (g, y)) in got.iter().zip(&want).enumerate() {
+            assert!(
+                (g - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                "dL/dr[{i}]: {g} vs autodiff {y}"
+            );
+        }
+    }
 }

@@ -6,6 +6,17 @@ use serde::{Deserialize, Serialize};
 
 use super::shaping::ShapingConfig;
 
+/// How the outer step differentiates the outer objective (`MocConfig::outer`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OuterStep {
+    /// `dJ_outer/dtheta_h` with the agent's parameters fixed.
+    #[default]
+    FirstOrder,
+    /// `dJ_outer(phi'(theta_h))/dtheta_h` through one virtual agent update (`unrolled.rs`).
+    Unrolled,
+}
+
 /// Config of the `moc` curriculum.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -34,6 +45,13 @@ pub struct MocConfig {
     pub outer_batch: usize,
     /// Outer steps after each agent update.
     pub outer_steps: usize,
+    /// How the outer step differentiates `J_outer`: `first-order` (the agent's parameters
+    /// held fixed, the paper's appendix) or `unrolled` (through one virtual agent update,
+    /// the paper's bilevel statement; docs/moc.md).
+    pub outer: OuterStep,
+    /// `eta` of the unrolled step's virtual update `phi' = phi - eta P dJ_inner/dphi`;
+    /// default (absent): the agent's learning rate times its optimiser steps per update.
+    pub virtual_step_size: Option<f32>,
     /// GAE lambda for the advantages handed to PPO-style objectives.
     pub gae_lambda: f32,
     /// How the potential becomes a shaping term (`form = "potential"` or `"paper"`).
@@ -85,6 +103,8 @@ impl Default for MocConfig {
             outer_lr: 1e-3,
             outer_batch: 256,
             outer_steps: 1,
+            outer: OuterStep::FirstOrder,
+            virtual_step_size: None,
             gae_lambda: 0.95,
             shaping: ShapingConfig::default(),
             exploration_noise: 0.2,
@@ -127,6 +147,11 @@ impl MocConfig {
                 "outer_lr",
                 format!("must be positive, got {}", self.outer_lr),
             );
+        }
+        if let Some(eta) = self.virtual_step_size
+            && !(eta.is_finite() && eta > 0.0)
+        {
+            return bad("virtual_step_size", format!("must be positive, got {eta}"));
         }
         if !(0.0..=1.0).contains(&self.gae_lambda) {
             return bad(

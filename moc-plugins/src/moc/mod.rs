@@ -19,7 +19,8 @@
 //! Files, each readable top to bottom: `config.rs` (fields and checks), `layout.rs` (modules,
 //! their parts, the combination checks, where each output sits in `I` and `c`), `hyper.rs`
 //! (the generator), `generation.rs` (one generation), `memory.rs`, `shaping.rs`, `outer.rs`
-//! (the outer step), `curriculum.rs` (the trainer's calls), `params.rs` (parameters and
+//! (the outer step), `unrolled.rs` (the outer step through a virtual agent update),
+//! `curriculum.rs` (the trainer's calls), `params.rs` (parameters and
 //! Adam), `state.rs` (checkpoints and pre-training files), `exact.rs` (exact float storage).
 //!
 //! Ablations are configs: `modules` picks the modules (memory only, no memory, subgoal only),
@@ -38,8 +39,9 @@ mod outer;
 mod params;
 mod shaping;
 mod state;
+mod unrolled;
 
-pub use config::MocConfig;
+pub use config::{MocConfig, OuterStep};
 pub use curriculum::MocCurriculum;
 pub use layout::{Part, module_config};
 pub use shaping::{PhiMap, ShapingConfig, ShapingForm};

@@ -14,28 +14,30 @@
 //! ```
 //! Gradients reach `theta_h` through `c` (every per-episode module and the memory read) and
 //! through `F` (the potential). The recurrent states and the memory enter as the detached
-//! values the generation started from (truncated BPTT of one outer episode), and the agent's
-//! parameters are constants: the outer gradient is first-order (docs/moc.md).
+//! values the generation started from (truncated BPTT of one outer episode). With
+//! `outer = "first-order"` the agent's parameters are constants; `outer = "unrolled"` takes
+//! `J` after a virtual agent update and differentiates through it (unrolled.rs).
 
 use moc_api::backend::{Tensor, TensorData, tensor1, tensor2, to_vec};
 use moc_api::burn::tensor::Int;
 use moc_api::{Agent, LearnStats, MocError, ModuleEffect, OuterBatch, Result, Rollout};
 use rand::Rng;
 
+use super::config::OuterStep;
 use super::curriculum::MocCurriculum;
 
 /// An outer batch's rows, grouped by the generation they ran under.
-struct Grouped {
+pub(super) struct Grouped {
     /// Rollout indices, each generation's contiguous.
-    rows: Vec<usize>,
+    pub(super) rows: Vec<usize>,
     /// Where each row came from in the caller's `indices`.
-    positions: Vec<usize>,
+    pub(super) positions: Vec<usize>,
     /// Generation ids, in group order.
-    tags: Vec<u64>,
+    pub(super) tags: Vec<u64>,
     /// Group of each row.
-    gen_of_row: Vec<usize>,
+    pub(super) gen_of_row: Vec<usize>,
     /// Rows of each group.
-    ranges: Vec<std::ops::Range<usize>>,
+    pub(super) ranges: Vec<std::ops::Range<usize>>,
 }
 use super::generation::{Generated, ThetaSource, generate};
 
@@ -68,7 +70,7 @@ impl MocCurriculum {
             .collect())
     }
 
-    fn check_rollout(&self, r: &Rollout) -> Result<()> {
+    pub(super) fn check_rollout(&self, r: &Rollout) -> Result<()> {
         let n = r.len();
         let ok = r.obs_dim == self.layout.obs_dim
             && r.context_dim == self.layout.context_dim
@@ -97,7 +99,7 @@ impl MocCurriculum {
 
     /// The rows `indices` grouped by generation: each generation's rows contiguous, so the
     /// potential of a generation is one plain matrix product over its rows.
-    fn group(&self, rollout: &Rollout, indices: &[usize]) -> Result<Grouped> {
+    pub(super) fn group(&self, rollout: &Rollout, indices: &[usize]) -> Result<Grouped> {
         if indices.is_empty() {
             return Err(MocError::invalid("moc: outer loss on no transitions"));
         }
@@ -140,7 +142,7 @@ impl MocCurriculum {
 
     /// The curricula of this outer episode's generations `tags`, recomputed from their stored
     /// inputs with `theta_b` from `source`.
-    fn regenerate(&self, source: ThetaSource, tags: &[u64]) -> Result<Generated> {
+    pub(super) fn regenerate(&self, source: ThetaSource, tags: &[u64]) -> Result<Generated> {
         let inputs: Vec<_> = tags.iter().map(|t| &self.records[t].input).collect();
         let (layout, generator, env) = (&self.layout, &self.generator, &self.env);
         generate(layout, generator, env, source, &inputs, &self.device)
@@ -151,7 +153,7 @@ impl MocCurriculum {
     /// differentiable tensor of [`MocCurriculum::shaping_tensor`] with `shaping_tensor`, else
     /// the float values of [`MocCurriculum::float_shaping`] (constants: the float path
     /// differentiates them by hand).
-    fn outer_batch(
+    pub(super) fn outer_batch(
         &self,
         source: ThetaSource,
         rollout: &Rollout,
@@ -254,7 +256,7 @@ impl MocCurriculum {
     /// dJ/dF` per row also `dJ/dtheta_b` of the potential, `[g * P]`, by hand:
     /// `dJ/dy(s) = dJ/dF dF/dphi(s) phi'(y(s))` (and the same at `s'`), then
     /// [`moc_api::BaseRnn::theta_gradient_values`].
-    fn float_shaping(
+    pub(super) fn float_shaping(
         &self,
         generated: &Generated,
         grouped: &Grouped,
@@ -380,8 +382,21 @@ impl MocCurriculum {
             track: true,
         };
         let pass = self.loss_and_gradient_source(source, agent, rollout, indices, seed, true)?;
-        let (value, generated) = (pass.value, &pass.generated);
-        let grads = pass.source.map(|s| s.backward());
+        let d_theta_h = self.theta_h_gradient(&pass.generated, pass.source, &pass.d_potential);
+        Ok((pass.value, d_theta_h))
+    }
+
+    /// `dJ/dtheta_h` per parameter tensor from a float generation: autodiff of `source` (a
+    /// scalar of the generation's `theta_b` leaves) to the `theta_b`, plus `d_potential`
+    /// (`dJ/dtheta_b` of the potential by hand, `[g * P]`, or empty), then the generator's
+    /// hand-written backward.
+    pub(super) fn theta_h_gradient(
+        &self,
+        generated: &Generated,
+        source: Option<Tensor<1>>,
+        d_potential: &[f32],
+    ) -> Vec<Vec<f32>> {
+        let grads = source.map(|s| s.backward());
         let mut d_thetas: Vec<Vec<f32>> = generated
             .thetas
             .iter()
@@ -391,21 +406,19 @@ impl MocCurriculum {
             })
             .collect();
         if let Some(k) = self.layout.potential
-            && !pass.d_potential.is_empty()
+            && !d_potential.is_empty()
         {
             d_thetas[k]
                 .iter_mut()
-                .zip(&pass.d_potential)
+                .zip(d_potential)
                 .for_each(|(d, h)| *d += h);
         }
         let tape = generated
             .tape
             .as_ref()
             .expect("a float generation has a tape");
-        let d_theta_h = self
-            .generator
-            .backward_values(&self.params, tape, &d_thetas);
-        Ok((value, d_theta_h))
+        self.generator
+            .backward_values(&self.params, tape, &d_thetas)
     }
 
     /// `F(s, s')` of the rows (grouped by generation: rows `ranges[j]` ran under generation
@@ -553,7 +566,12 @@ impl MocCurriculum {
         seed: u64,
     ) -> Result<f32> {
         self.check_rollout(rollout)?;
-        let (value, grads) = self.loss_and_gradients(agent, rollout, indices, seed)?;
+        let (value, grads) = match self.config.outer {
+            OuterStep::FirstOrder => self.loss_and_gradients(agent, rollout, indices, seed)?,
+            OuterStep::Unrolled => {
+                self.unrolled_loss_and_gradients(agent, rollout, indices, seed)?
+            }
+        };
         if !value.is_finite() {
             return Err(MocError::Numeric(format!("moc outer loss is {value}")));
         }

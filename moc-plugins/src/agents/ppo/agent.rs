@@ -2,7 +2,10 @@
 //! then `n_epochs` passes over shuffled minibatches, each one gradient step (the loss and its
 //! gradient, two norm clips, Adam), the statistics averaged over the steps.
 
-use moc_api::agent::{ActOutput, Agent, AgentInit, Critic, LearnStats, Rollout};
+use moc_api::agent::{
+    ActOutput, Agent, AgentInit, Critic, InnerGradient, LearnStats, Preconditioner, Rollout,
+};
+use moc_api::backend::Tensor;
 use moc_api::error::{MocError, Result};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -218,16 +221,22 @@ impl PpoAgent {
         n
     }
 
-    /// One gradient step on a minibatch: `L` and its gradient, the two norm clips, Adam.
-    /// Returns the named losses (checked finite) and the policy-and-value gradient norm.
-    fn minibatch_step(&mut self, mb: &Minibatch) -> Result<(MinibatchLosses, f64)> {
+    /// The loss's coefficients from the config.
+    pub(super) fn coefficients(&self) -> LossCoefficients {
         let cfg = &self.config;
-        let coefficients = LossCoefficients {
+        LossCoefficients {
             clip_range: cfg.clip_range,
             ent_coef: cfg.ent_coef,
             vf_coef: cfg.vf_coef,
             q_coef: cfg.q_coef,
-        };
+        }
+    }
+
+    /// One gradient step on a minibatch: `L` and its gradient, the two norm clips, Adam.
+    /// Returns the named losses (checked finite) and the policy-and-value gradient norm.
+    fn minibatch_step(&mut self, mb: &Minibatch) -> Result<(MinibatchLosses, f64)> {
+        let coefficients = self.coefficients();
+        let cfg = &self.config;
         let losses = ppo_loss_and_gradient(
             &self.nets,
             &self.params,
@@ -375,5 +384,37 @@ impl Agent for PpoAgent {
 
     fn load(&mut self, bytes: &[u8]) -> Result<()> {
         self.restore_bytes(bytes)
+    }
+
+    fn name(&self) -> &str {
+        "ppo"
+    }
+
+    fn parameters(&self) -> Result<Vec<f32>> {
+        Ok(self.flat_parameters())
+    }
+
+    fn set_parameters(&mut self, phi: &[f32]) -> Result<()> {
+        self.replace_parameters(phi)
+    }
+
+    fn inner_gradient(&self, phi: &[f32], rollout: &Rollout) -> Result<InnerGradient> {
+        self.inner_gradient_at(phi, rollout)
+    }
+
+    fn critic_at(&self, phi: &[f32]) -> Result<Box<dyn Critic>> {
+        self.critic_with(phi)
+    }
+
+    fn objective_parameter_gradient(
+        &self,
+        phi: &[f32],
+        objective: &mut dyn FnMut(&dyn Critic) -> Result<Tensor<1>>,
+    ) -> Result<Vec<f32>> {
+        self.objective_gradient_at(phi, objective)
+    }
+
+    fn preconditioner(&self, rollout_len: usize) -> Result<Preconditioner> {
+        self.adam_preconditioner(rollout_len)
     }
 }

@@ -41,6 +41,19 @@ impl PpoCritic {
         }
     }
 
+    /// The critic over `params` as autodiff leaves (for a loss's gradient in the parameters:
+    /// `Agent::objective_parameter_gradient`).
+    pub(super) fn tracked(layout: &Layout, act: Activation, params: &[Vec<f32>]) -> Self {
+        let mut critic = Self::new(layout, act, params);
+        critic.p = critic.p.into_iter().map(|t| t.require_grad()).collect();
+        critic
+    }
+
+    /// The parameter tensors, in the agent's buffer order.
+    pub(super) fn parameter_tensors(&self) -> &[Tensor<2>] {
+        &self.p
+    }
+
     /// Rows of `obs` (checked against `context`, `[n * context_dim]`).
     fn batch_of(&self, obs: &[f32], context: &[f32]) -> Result<usize> {
         let (od, cd) = (self.layout.obs_dim, self.layout.context_dim);

@@ -150,11 +150,13 @@ pub struct MinibatchLosses {
 #[derive(Clone, Debug, Default)]
 pub struct Workspace {
     pub(super) pi: MlpCache,
-    vf: MlpCache,
-    q: MlpCache,
-    d_mu: Vec<f32>,
-    d_v: Vec<f32>,
-    d_q: Vec<f32>,
+    pub(super) vf: MlpCache,
+    pub(super) q: MlpCache,
+    /// `dL/dmu`, `dL/dv`, `dL/dq` of the last [`ppo_loss_and_gradient`] (`d_q` empty when
+    /// `q_coef` is 0).
+    pub(super) d_mu: Vec<f32>,
+    pub(super) d_v: Vec<f32>,
+    pub(super) d_q: Vec<f32>,
 }
 
 /// Sums over a minibatch's rows of the policy terms.
@@ -268,6 +270,7 @@ pub fn ppo_loss_and_gradient(
         q_loss = squared_error(ws.q.output(), mb.returns, c.q_coef, &mut ws.d_q);
         nets.q.backward(params, &ws.d_q, &mut ws.q, grads);
     } else {
+        ws.d_q.clear();
         grads[q_buffers].iter_mut().for_each(|g| g.fill(0.0));
     }
 

@@ -12,7 +12,9 @@
 //!   the input rows `[s, c]` / `[s, c, a]`, the burn forward;
 //! - `critic.rs`: [`PpoCritic`], the tensor and float forms MOC differentiates through;
 //! - `agent.rs`: [`PpoAgent`]: `act` and `learn` (GAE, epochs, minibatches, step, statistics);
-//! - `checkpoint.rs`: the bytes of `save` / `load`.
+//! - `checkpoint.rs`: the bytes of `save` / `load`;
+//! - `unrolled.rs`: what MOC's unrolled outer step asks of the agent (the inner loss's
+//!   gradients in the parameters and the curriculum's outputs, Adam as a preconditioner).
 //!
 //! As SB3 (read side by side with `stable_baselines3/ppo/ppo.py` and `common/policies.py`):
 //! separate policy and value MLPs, a state-independent `log sigma`, orthogonal init (gain
@@ -38,6 +40,7 @@ mod loss;
 mod nets;
 #[cfg(test)]
 mod tests;
+mod unrolled;
 
 pub use crate::numeric::Adam;
 pub use crate::numeric::dense::Activation;
@@ -52,3 +55,4 @@ pub use loss::{
     normalize_advantages, ppo_loss_and_gradient,
 };
 pub use nets::{Nets, orthogonal};
+pub use unrolled::normalize_advantages_backward;

@@ -1,0 +1,282 @@
+//! The unrolled outer step (`outer = "unrolled"`): the outer objective after one virtual
+//! update of the agent, differentiated through that update (the paper's bilevel statement
+//! `theta_h* = argmin J_outer(argmin_phi J_inner(theta_h, phi))`, one inner step unrolled as
+//! in Grefenstette et al.'s `higher`; the mixed term as DARTS does it, Liu et al. 2019).
+//!
+//! ```text
+//! x(theta_h)  = per-row curriculum outputs of this outer episode's rows: F (in the rewards)
+//!               and c (inputs of pi, V, Q); the other rows' are constants
+//! phi'        = phi - eta P dJ_inner(phi; x)/dphi                 P: the agent's Adam, frozen
+//! J           = J_outer(phi'; x)                                   on the outer batch
+//! dJ/dx       = dJ_outer/dx at phi'                                (direct term)
+//!             - eta d/dx [v . dJ_inner(phi; x)/dphi],  v = P dJ_outer/dphi'   (mixed term)
+//!             ~ - eta [dJ_inner/dx (phi + e v) - dJ_inner/dx (phi - e v)] / (2 e),
+//!               e = 0.01 / |v|                                     (central differences)
+//! dJ/dtheta_h = (dx/dtheta_h)^T dJ/dx                              (outer.rs's chain: the
+//!               generation's autodiff to theta_b, the hand-written Hyper-RNN backward)
+//! ```
+//! `dJ_inner/dx` is the agent's ([`Agent::inner_gradient`]: for `F` the adjoint of GAE); what
+//! starts and goals do in the env is not differentiated (a score-function estimator is not
+//! implemented). `P` and `eta` are constants of `theta_h`.
+
+use moc_api::backend::{tensor1, tensor2, to_vec};
+use moc_api::{Agent, Critic, MocError, OuterBatch, Result, Rollout};
+
+use super::curriculum::MocCurriculum;
+use super::generation::ThetaSource;
+
+/// DARTS's `r` of the finite-difference step `e = r / |v|`.
+const MIXED_TERM_STEP: f32 = 0.01;
+
+/// The virtual update of the agent on one rollout.
+struct VirtualStep {
+    /// `phi`.
+    phi: Vec<f32>,
+    /// `phi' = phi - eta P g`.
+    updated: Vec<f32>,
+    /// `P`'s diagonal.
+    preconditioner: Vec<f32>,
+    /// `eta`.
+    step_size: f32,
+}
+
+/// `J_outer` at `phi'` with its gradients in the batch's curriculum outputs, per index of
+/// the caller's `indices`.
+struct OuterAt {
+    value: f32,
+    d_context: Vec<f32>,
+    d_shaping: Vec<f32>,
+    batch: OuterBatch,
+}
+
+impl MocCurriculum {
+    /// `phi' = phi - eta P dJ_inner/dphi` on `rollout`.
+    fn virtual_step(&self, agent: &dyn Agent, rollout: &Rollout) -> Result<VirtualStep> {
+        let phi = agent.parameters()?;
+        let pre = agent.preconditioner(rollout.len())?;
+        let step_size = self.config.virtual_step_size.unwrap_or(pre.step_size);
+        let g = agent.inner_gradient(&phi, rollout)?.parameters;
+        if pre.diagonal.len() != phi.len() || g.len() != phi.len() {
+            return Err(MocError::invalid(format!(
+                "moc (unrolled): agent {} gave {} parameters, a preconditioner of {} and a \
+                 gradient of {}",
+                agent.name(),
+                phi.len(),
+                pre.diagonal.len(),
+                g.len()
+            )));
+        }
+        let updated = (0..phi.len())
+            .map(|i| phi[i] - step_size * pre.diagonal[i] * g[i])
+            .collect();
+        Ok(VirtualStep {
+            phi,
+            updated,
+            preconditioner: pre.diagonal,
+            step_size,
+        })
+    }
+
+    /// `J_outer` on `indices` with the critic `critic` (the updated agent's), `dJ/dc` and
+    /// `dJ/dF` per index; the curricula are this curriculum's current ones (constants).
+    fn outer_at(
+        &self,
+        critic: &dyn Critic,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<OuterAt> {
+        let source = ThetaSource::Values {
+            params: &self.params,
+            track: false,
+        };
+        let (mut batch, _, grouped) = self.outer_batch(source, rollout, indices, seed, false)?;
+        let [b, cd] = batch.context.dims();
+        let float = critic
+            .values()
+            .and_then(|v| self.objective.loss_values(&batch.values(), v));
+        let (value, d_c, d_f) = match float {
+            Some(result) => {
+                let g = result?;
+                (g.loss, g.d_context, g.d_shaping)
+            }
+            None => {
+                // No float form: c and F as autodiff leaves of the tensor objective.
+                let dev = &self.device;
+                let context = tensor2(to_vec(batch.context.clone()), b, cd, dev).require_grad();
+                let shaping = tensor1(to_vec(batch.shaping.clone()), dev).require_grad();
+                batch.context = context.clone();
+                batch.shaping = shaping.clone();
+                let loss = self.objective.loss(&batch, critic)?;
+                let value = to_vec(loss.clone())[0];
+                let grads = loss.backward();
+                let grad_of = |g: Option<Vec<f32>>, n: usize| g.unwrap_or_else(|| vec![0.0; n]);
+                (
+                    value,
+                    grad_of(context.grad(&grads).map(to_vec), b * cd),
+                    grad_of(shaping.grad(&grads).map(to_vec), b),
+                )
+            }
+        };
+        if d_c.len() != b * cd || d_f.len() != b {
+            return Err(MocError::invalid(format!(
+                "moc.objective: gradients of {} context and {} shaping values for {b} \
+                 transitions with contexts of {cd}",
+                d_c.len(),
+                d_f.len()
+            )));
+        }
+        // Back from the batch's (generation-grouped) order to the order of `indices`.
+        let (mut d_context, mut d_shaping) = (vec![0.0; b * cd], vec![0.0; b]);
+        for (j, &p) in grouped.positions.iter().enumerate() {
+            d_context[p * cd..(p + 1) * cd].copy_from_slice(&d_c[j * cd..(j + 1) * cd]);
+            d_shaping[p] = d_f[j];
+        }
+        Ok(OuterAt {
+            value,
+            d_context,
+            d_shaping,
+            batch,
+        })
+    }
+
+    /// `dJ/dtheta_h` per parameter tensor from `dJ/dc` and `dJ/dF` of the rows `rows`
+    /// (rollout indices, repeats allowed; gradients in the order of `rows`).
+    fn chain_to_theta_h(
+        &self,
+        rollout: &Rollout,
+        rows: &[usize],
+        d_context: &[f32],
+        d_shaping: &[f32],
+    ) -> Result<Vec<Vec<f32>>> {
+        let source = ThetaSource::Values {
+            params: &self.params,
+            track: true,
+        };
+        let (batch, generated, grouped) = self.outer_batch(source, rollout, rows, 0, false)?;
+        let [b, cd] = batch.context.dims();
+        let (mut d_c, mut d_f) = (Vec::with_capacity(b * cd), Vec::with_capacity(b));
+        for &p in &grouped.positions {
+            d_c.extend_from_slice(&d_context[p * cd..(p + 1) * cd]);
+            d_f.push(d_shaping[p]);
+        }
+        let surrogate = (cd > 0).then(|| (batch.context * tensor2(d_c, b, cd, &self.device)).sum());
+        let (_, d_potential) = self.float_shaping(&generated, &grouped, rollout, Some(&d_f));
+        Ok(self.theta_h_gradient(&generated, surrogate, &d_potential))
+    }
+
+    /// `J_outer(phi')` on `indices` and `dJ/dtheta_h` through the virtual step (module docs).
+    /// `rollout` must carry the current curricula (as it does in `after_learn`).
+    pub(super) fn unrolled_loss_and_gradients(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<(f32, Vec<Vec<f32>>)> {
+        let step = self.virtual_step(agent, rollout)?;
+        let critic = agent.critic_at(&step.updated)?;
+        let direct = self.outer_at(critic.as_ref(), rollout, indices, seed)?;
+        let objective = &self.objective;
+        let batch = &direct.batch;
+        let d_phi =
+            agent.objective_parameter_gradient(&step.updated, &mut |c| objective.loss(batch, c))?;
+        let v: Vec<f32> = d_phi
+            .iter()
+            .zip(&step.preconditioner)
+            .map(|(d, p)| d * p)
+            .collect();
+        let norm = v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt() as f32;
+        let mut rows = indices.to_vec();
+        let (mut d_context, mut d_shaping) = (direct.d_context, direct.d_shaping);
+        if norm > 0.0 && norm.is_finite() {
+            let e = MIXED_TERM_STEP / norm;
+            let at = |sign: f32| -> Vec<f32> {
+                step.phi
+                    .iter()
+                    .zip(&v)
+                    .map(|(p, v)| p + sign * e * v)
+                    .collect()
+            };
+            let plus = agent.inner_gradient(&at(1.0), rollout)?;
+            let minus = agent.inner_gradient(&at(-1.0), rollout)?;
+            let scale = -step.step_size / (2.0 * e);
+            let cd = rollout.context_dim;
+            for i in self.eligible_transitions(rollout)? {
+                rows.push(i);
+                d_shaping.push(scale * (plus.rewards[i] - minus.rewards[i]));
+                d_context.extend(
+                    (i * cd..(i + 1) * cd).map(|k| scale * (plus.contexts[k] - minus.contexts[k])),
+                );
+            }
+        }
+        let grads = self.chain_to_theta_h(rollout, &rows, &d_context, &d_shaping)?;
+        Ok((direct.value, grads))
+    }
+
+    /// `rollout` with this outer episode's rows' curricula recomputed from the current
+    /// parameters: contexts (plus each episode's constant exploration noise), `F` and the
+    /// rewards that carry it. At the parameters the rollout ran under it is the rollout itself
+    /// (up to rounding); the finite-difference reference of the unrolled step moves with it.
+    pub fn rollout_with_current_curricula(&self, rollout: &Rollout) -> Result<Rollout> {
+        let eligible = self.eligible_transitions(rollout)?;
+        let mut out = rollout.clone();
+        if eligible.is_empty() {
+            return Ok(out);
+        }
+        let grouped = self.group(rollout, &eligible)?;
+        let source = ThetaSource::Values {
+            params: &self.params,
+            track: false,
+        };
+        let generated = self.regenerate(source, &grouped.tags)?;
+        let contexts = to_vec(generated.context.clone());
+        let (f, _) = self.float_shaping(&generated, &grouped, rollout, None);
+        let cd = rollout.context_dim;
+        for (r, (&i, &j)) in grouped.rows.iter().zip(&grouped.gen_of_row).enumerate() {
+            let stored = &self.records[&grouped.tags[j]].context;
+            for k in 0..cd {
+                let noise = rollout.contexts[i * cd + k] - stored[k];
+                out.contexts[i * cd + k] = contexts[j * cd + k] + noise;
+            }
+            out.rewards[i] = rollout.rewards[i] - rollout.shaping[i] + f[r];
+            out.shaping[i] = f[r];
+        }
+        Ok(out)
+    }
+
+    /// The whole unrolled objective `J_outer(phi'(theta_h))` on `indices`, the curricula of
+    /// every row of this outer episode recomputed from the current parameters (no gradient):
+    /// what [`MocCurriculum::unrolled_outer_gradients`] differentiates.
+    pub fn unrolled_outer_loss(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<f32> {
+        // The virtual step learns from the recomputed rows; the outer batch recomputes its
+        // curricula itself from the rows as they ran (their stored noise offsets).
+        let recomputed = self.rollout_with_current_curricula(rollout)?;
+        let step = self.virtual_step(agent, &recomputed)?;
+        let critic = agent.critic_at(&step.updated)?;
+        Ok(self
+            .outer_at(critic.as_ref(), rollout, indices, seed)?
+            .value)
+    }
+
+    /// `dJ_outer(phi'(theta_h))/dtheta_h` for every parameter tensor, in the order of
+    /// [`MocCurriculum::parameters`] (the unrolled outer step's gradient).
+    pub fn unrolled_outer_gradients(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<Vec<Vec<f32>>> {
+        self.check_rollout(rollout)?;
+        Ok(self
+            .unrolled_loss_and_gradients(agent, rollout, indices, seed)?
+            .1)
+    }
+}
