@@ -237,7 +237,7 @@ pub fn gae_adjoint(
         let mut acc = 0.0f32;
         for t in 0..n / n_envs {
             let i = t * n_envs + e;
-            acc = d_adv[i] + acc;
+            acc += d_adv[i];
             d_rewards[i] = acc;
             let carry = if terminated[i] || truncated[i] {
                 0.0
@@ -485,6 +485,7 @@ mod tests {
         let n = values.len();
         let dev = rewards.device();
         let mut adv: Vec<Option<Tensor<1>>> = vec![None; n];
+        #[allow(clippy::needless_range_loop)] // e indexes the interleaved rows too
         for e in 0..n_envs {
             let mut next: Option<Tensor<1>> = None;
             for t in (0..n / n_envs).rev() {
