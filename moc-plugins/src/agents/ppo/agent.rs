@@ -39,6 +39,8 @@ pub struct PpoAgent {
     act_vf: MlpCache,
     ws: Workspace,
     grads: Vec<Vec<f32>>,
+    /// Reused buffers of the unrolled outer step's inner gradients (`&self` methods).
+    pub(super) unrolled_scratch: std::sync::Mutex<super::unrolled::Scratch>,
 }
 
 /// The rows of one minibatch, gathered from a rollout into reused buffers.
@@ -202,6 +204,7 @@ impl PpoAgent {
             act_vf: MlpCache::default(),
             ws: Workspace::default(),
             grads,
+            unrolled_scratch: Default::default(),
         })
     }
 

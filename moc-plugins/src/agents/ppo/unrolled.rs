@@ -22,7 +22,7 @@ use moc_api::error::{MocError, Result};
 use super::agent::PpoAgent;
 use super::critic::PpoCritic;
 use super::loss::{Minibatch, Workspace, log_density, normalize_advantages, ppo_loss_and_gradient};
-use super::nets::rows;
+use super::nets::push_rows;
 
 /// The backward of [`normalize_advantages`]: `dL/dA` from `dL/dA^` for
 /// `A^_i = (A_i - m) / (s + 1e-8)`, `s` the `n - 1` standard deviation:
@@ -53,6 +53,16 @@ pub fn normalize_advantages_backward(adv: &[f32], d_normalized: &[f32]) -> Vec<f
         .zip(&u)
         .map(|(&g, x)| ((g as f64 - g_mean) / denom - x * second) as f32)
         .collect()
+}
+
+/// Buffers of [`PpoAgent::inner_gradient_at`], kept between calls (the rollout-sized
+/// caches would otherwise be fresh pages at every call).
+#[derive(Default)]
+pub(super) struct Scratch {
+    x: Vec<f32>,
+    xa: Vec<f32>,
+    ws: Workspace,
+    grads: Vec<Vec<f32>>,
 }
 
 impl PpoAgent {
@@ -156,21 +166,30 @@ impl PpoAgent {
             (&ro.contexts[..], cd),
             (&ro.actions[..], ad),
         );
-        let (x, xa) = (rows(&[s, c], n), rows(&[s, c, a], n));
+        let mut scratch = self
+            .unrolled_scratch
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        let Scratch { x, xa, ws, grads } = &mut *scratch;
+        x.clear();
+        push_rows(x, &[s, c], 0..n);
+        xa.clear();
+        push_rows(xa, &[s, c, a], 0..n);
+        grads.resize_with(l.sizes().len(), Vec::new);
+        for (g, k) in grads.iter_mut().zip(l.sizes()) {
+            g.resize(k, 0.0);
+        }
         let mb = Minibatch {
-            x: &x,
-            xa: &xa,
+            x,
+            xa,
             actions: &ro.actions,
             old_log_probs: &ro.log_probs,
             advantages: &normalized,
             returns: &returns,
         };
         let coefficients = self.coefficients();
-        let mut ws = Workspace::default();
-        let mut grads: Vec<Vec<f32>> = l.sizes().iter().map(|&k| vec![0.0; k]).collect();
-        let losses =
-            ppo_loss_and_gradient(&self.nets, &params, &mb, &coefficients, &mut ws, &mut grads);
-        let contexts = self.context_gradient(&params, &mut ws, n);
+        let losses = ppo_loss_and_gradient(&self.nets, &params, &mb, &coefficients, ws, grads);
+        let contexts = self.context_gradient(&params, ws, n);
         // dJ/dA^ of the clipped surrogate, then dJ/dA and dJ/dR, then dJ/dr.
         let mu = ws.pi.output();
         let log_std = &params[l.log_std];
