@@ -375,3 +375,39 @@ fn a_resumed_run_keeps_its_earlier_sessions_and_a_restart_does_not() {
         "{e:#}"
     );
 }
+
+#[test]
+fn moc_train_out_records_its_binary_machine_and_command_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("train");
+    let o = moc_in(
+        tmp.path(),
+        &[
+            "train",
+            "--env",
+            "testkit/fake-env",
+            "--agent",
+            "testkit/fake-agent",
+            "--steps",
+            "200",
+            "--out",
+        ]
+        .map(std::ffi::OsStr::new)
+        .into_iter()
+        .chain([out.as_os_str()])
+        .collect::<Vec<_>>(),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let p: RunProvenance = store::read_provenance(&out).unwrap().expect("recorded");
+    let [s] = &p.sessions[..] else {
+        panic!("one session: {p:?}")
+    };
+    assert_eq!(s.build, Build::of_this_binary());
+    assert_eq!(s.from_env_steps, 0);
+    assert_eq!((s.launch.manifest.as_deref(), s.launch.jobs), (None, None));
+    assert!(
+        s.launch.argv.iter().any(|a| a == "testkit/fake-env"),
+        "{:?}",
+        s.launch.argv
+    );
+}

@@ -163,7 +163,8 @@ impl TrainObserver for LogObserver {
 }
 
 /// Runs `moc train`: with `out`, writes the run's log files there (`crate::runlog`: one
-/// `metrics.csv` row per evaluation, TensorBoard events, visit samples).
+/// `metrics.csv` row per evaluation, TensorBoard events, visit samples) and its
+/// `provenance.json` (the binary, the machine, the command line).
 pub fn run_train(opts: &TrainOptions) -> anyhow::Result<TrainSummary> {
     let spec = spec_from_options(opts)?;
     match &opts.out {
@@ -177,6 +178,12 @@ pub fn run_train(opts: &TrainOptions) -> anyhow::Result<TrainSummary> {
             let env_spec = crate::runner::manifest::env_spec(&spec.env)?;
             let sampling = VisitSampling::for_run(spec.budget, spec.n_envs, &env_spec);
             let mut obs = LogObserver(RunLog::open(dir, None, sampling)?);
+            let launch = crate::provenance::Launch::of_manifest(None, None);
+            crate::runner::store::record_session(
+                dir,
+                crate::provenance::Session::now(0, launch),
+                false,
+            )?;
             let summary = train(&spec, None, &mut obs)?;
             obs.0.sync()?;
             Ok(summary)
