@@ -14,7 +14,6 @@ const MAX_LINES: usize = 100;
 const KNOWN_LONG: &[(&str, &str)] = &[
     ("moc-host/src/bench.rs", "bench_moc_overhead"),
     ("moc-host/src/bench.rs", "bench_ppo"),
-    ("moc-plugins/src/moc/generation.rs", "generate"),
 ];
 
 const CRATES: &[&str] = &["moc-api/src", "moc-plugins/src", "envs/src", "moc-host/src"];

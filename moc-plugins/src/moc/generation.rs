@@ -108,6 +108,15 @@ pub struct Curricula {
     pub attention: Vec<f32>,
 }
 
+/// The generator's output for one generation: `theta_b` per module as tensors and values, the
+/// next Hyper-RNN state rows and the float tape.
+type Thetas = (
+    Vec<Tensor<2>>,
+    Vec<Vec<f32>>,
+    Vec<f32>,
+    Option<GeneratorTape>,
+);
+
 /// Runs one generation for `inputs` (one per copy), `theta_b` from `source`.
 pub fn generate(
     layout: &Layout,
@@ -118,53 +127,20 @@ pub fn generate(
     device: &Device,
 ) -> Result<Generated> {
     let g = inputs.len();
-    let n_mod = layout.n_modules();
-    let obs_dim = layout.obs_dim;
-    // I, module-major rows (k * g + j).
-    let mut rows = Vec::with_capacity(n_mod * g * layout.input_dim());
-    let mut state_rows = Vec::with_capacity(n_mod * g * generator.state_width());
-    let w = generator.state_width();
-    for k in 0..n_mod {
-        for input in inputs {
-            rows.extend_from_slice(&input.state.final_obs);
-            rows.extend_from_slice(&input.target);
-            rows.extend((0..n_mod).map(|j| if j == k { 1.0 } else { 0.0 }));
-            state_rows.extend_from_slice(&input.state.hyper[k * w..(k + 1) * w]);
-        }
-    }
-    let (thetas, theta_values, next_hyper, tape) = match source {
-        ThetaSource::Values { params, track } => {
-            let (values, next, tape) = generator.thetas_values(params, &rows, &state_rows, g);
-            let thetas = values
-                .iter()
-                .map(|v| {
-                    let t = tensor2(v.clone(), g, v.len() / g, device);
-                    if track { t.require_grad() } else { t }
-                })
-                .collect();
-            (thetas, values, next, Some(tape))
-        }
-        ThetaSource::Tensors(p) => {
-            let i_rows = tensor2(rows, n_mod * g, layout.input_dim(), device);
-            let state = generator.state_from_rows(state_rows, n_mod * g, device);
-            let (thetas, next) = generator.thetas(p, i_rows, state, g);
-            let values = thetas.iter().map(|t| to_vec(t.clone())).collect();
-            let next = next.map(Generator::state_to_rows).unwrap_or_default();
-            (thetas, values, next, None)
-        }
-    };
-
+    let (rows, state_rows) = hyper_inputs(layout, generator, inputs);
+    let (thetas, theta_values, next_hyper, tape) =
+        run_generator(layout, generator, source, rows, state_rows, g, device);
     let x = tensor2(
         inputs
             .iter()
             .flat_map(|i| i.state.final_obs.iter().copied())
             .collect(),
         g,
-        obs_dim,
+        layout.obs_dim,
         device,
     );
     let mut context_parts: Vec<Tensor<2>> = vec![];
-    let mut next_base_h = Vec::with_capacity(n_mod);
+    let mut next_base_h = Vec::with_capacity(layout.n_modules());
     let (mut attention, mut next_memory) = (None, None);
     for (k, slot) in layout.slots.iter().enumerate() {
         let hidden = slot.base.shape.hidden;
@@ -183,53 +159,9 @@ pub fn generate(
         }
         let (y, h_next) = slot.base.step(thetas[k].clone(), x.clone(), h);
         next_base_h.push(h_next);
-        let out = slot.base.shape.output;
-        let mut parts = Vec::with_capacity(g);
-        let mut writes = Vec::with_capacity(g);
-        for j in 0..g {
-            let effect = slot
-                .module
-                .effect(env, y.clone().slice([j..j + 1, 0..out]))
-                .map_err(|e| e.context(slot.label(k)))?;
-            layout.check_effect(k, &effect)?;
-            match effect {
-                ModuleEffect::Goal(v)
-                | ModuleEffect::InitialState(v)
-                | ModuleEffect::Context(v) => parts.push(v.unsqueeze_dim::<2>(0)),
-                ModuleEffect::MemoryWrite { erase, add, .. } => {
-                    writes.push((erase.unsqueeze_dim::<2>(0), add.unsqueeze_dim::<2>(0)))
-                }
-                ModuleEffect::Potential { .. } => {
-                    return Err(MocError::invalid(format!(
-                        "{}: unexpected effect: a potential from a per-episode module",
-                        slot.label(k)
-                    )));
-                }
-            }
-        }
+        let (parts, writes) = module_effects(layout, k, env, &y, g)?;
         if let Part::Memory { slots, width } = slot.part {
-            let (erase, add): (Vec<_>, Vec<_>) = writes.into_iter().unzip();
-            let (erase, add) = (Tensor::cat(erase, 0), Tensor::cat(add, 0));
-            let m = Tensor::<3>::from_data(
-                TensorData::new(
-                    inputs
-                        .iter()
-                        .flat_map(|i| i.state.memory.iter().copied())
-                        .collect::<Vec<f32>>(),
-                    [g, slots, width],
-                ),
-                device,
-            );
-            let a_prev = tensor2(
-                inputs
-                    .iter()
-                    .flat_map(|i| i.state.add_prev.iter().copied())
-                    .collect(),
-                g,
-                width,
-                device,
-            );
-            let (alpha, m_next, read) = memory::write_and_read(m, a_prev, erase, add.clone());
+            let (alpha, m_next, add, read) = memory_step(inputs, writes, slots, width, device);
             attention = Some(alpha);
             next_memory = Some((m_next, add));
             context_parts.push(read);
@@ -252,6 +184,137 @@ pub fn generate(
         next_base_h,
         next_memory,
     })
+}
+
+/// The Hyper-RNN's input rows `I_k = [s_final, target, one-hot(k)]` and state rows,
+/// module-major (row `k * g + j` is module `k` of copy `j`).
+fn hyper_inputs(
+    layout: &Layout,
+    generator: &Generator,
+    inputs: &[&GenInput],
+) -> (Vec<f32>, Vec<f32>) {
+    let (g, n_mod) = (inputs.len(), layout.n_modules());
+    let w = generator.state_width();
+    let mut rows = Vec::with_capacity(n_mod * g * layout.input_dim());
+    let mut state_rows = Vec::with_capacity(n_mod * g * w);
+    for k in 0..n_mod {
+        for input in inputs {
+            rows.extend_from_slice(&input.state.final_obs);
+            rows.extend_from_slice(&input.target);
+            rows.extend((0..n_mod).map(|j| if j == k { 1.0 } else { 0.0 }));
+            state_rows.extend_from_slice(&input.state.hyper[k * w..(k + 1) * w]);
+        }
+    }
+    (rows, state_rows)
+}
+
+/// `theta_b^k, state' = HyperRNN(I_k, state)` from `source`.
+fn run_generator(
+    layout: &Layout,
+    generator: &Generator,
+    source: ThetaSource,
+    rows: Vec<f32>,
+    state_rows: Vec<f32>,
+    g: usize,
+    device: &Device,
+) -> Thetas {
+    match source {
+        ThetaSource::Values { params, track } => {
+            let (values, next, tape) = generator.thetas_values(params, &rows, &state_rows, g);
+            let thetas = values
+                .iter()
+                .map(|v| {
+                    let t = tensor2(v.clone(), g, v.len() / g, device);
+                    if track { t.require_grad() } else { t }
+                })
+                .collect();
+            (thetas, values, next, Some(tape))
+        }
+        ThetaSource::Tensors(p) => {
+            let n_rows = layout.n_modules() * g;
+            let i_rows = tensor2(rows, n_rows, layout.input_dim(), device);
+            let state = generator.state_from_rows(state_rows, n_rows, device);
+            let (thetas, next) = generator.thetas(p, i_rows, state, g);
+            let values = thetas.iter().map(|t| to_vec(t.clone())).collect();
+            let next = next.map(Generator::state_to_rows).unwrap_or_default();
+            (thetas, values, next, None)
+        }
+    }
+}
+
+/// A memory write: erase and add vectors, `[1, W]` each.
+type MemoryWrite = (Tensor<2>, Tensor<2>);
+
+/// Module `k`'s effect for each of the `g` copies from its Base-RNN output `y`: the context
+/// parts (goal, initial state, context) or the memory writes.
+fn module_effects(
+    layout: &Layout,
+    k: usize,
+    env: &EnvSpec,
+    y: &Tensor<2>,
+    g: usize,
+) -> Result<(Vec<Tensor<2>>, Vec<MemoryWrite>)> {
+    let slot = &layout.slots[k];
+    let out = slot.base.shape.output;
+    let mut parts = Vec::with_capacity(g);
+    let mut writes = Vec::with_capacity(g);
+    for j in 0..g {
+        let effect = slot
+            .module
+            .effect(env, y.clone().slice([j..j + 1, 0..out]))
+            .map_err(|e| e.context(slot.label(k)))?;
+        layout.check_effect(k, &effect)?;
+        match effect {
+            ModuleEffect::Goal(v) | ModuleEffect::InitialState(v) | ModuleEffect::Context(v) => {
+                parts.push(v.unsqueeze_dim::<2>(0))
+            }
+            ModuleEffect::MemoryWrite { erase, add, .. } => {
+                writes.push((erase.unsqueeze_dim::<2>(0), add.unsqueeze_dim::<2>(0)))
+            }
+            ModuleEffect::Potential { .. } => {
+                return Err(MocError::invalid(format!(
+                    "{}: unexpected effect: a potential from a per-episode module",
+                    slot.label(k)
+                )));
+            }
+        }
+    }
+    Ok((parts, writes))
+}
+
+/// `M' = write(M, a_{t'-1}, e, a)`, `c_abs = alpha^T M'` for every copy: the attention, the
+/// next memory, the add vectors and the read.
+fn memory_step(
+    inputs: &[&GenInput],
+    writes: Vec<MemoryWrite>,
+    slots: usize,
+    width: usize,
+    device: &Device,
+) -> (Tensor<2>, Tensor<3>, Tensor<2>, Tensor<2>) {
+    let g = inputs.len();
+    let (erase, add): (Vec<_>, Vec<_>) = writes.into_iter().unzip();
+    let (erase, add) = (Tensor::cat(erase, 0), Tensor::cat(add, 0));
+    let m = Tensor::<3>::from_data(
+        TensorData::new(
+            inputs
+                .iter()
+                .flat_map(|i| i.state.memory.iter().copied())
+                .collect::<Vec<f32>>(),
+            [g, slots, width],
+        ),
+        device,
+    );
+    let a_prev = tensor2(
+        inputs
+            .iter()
+            .flat_map(|i| i.state.add_prev.iter().copied())
+            .collect(),
+        g,
+        width,
+        device,
+    );
+    let (alpha, m_next, read) = memory::write_and_read(m, a_prev, erase, add.clone());
+    (alpha, m_next, add, read)
 }
 
 impl Generated {
