@@ -32,7 +32,6 @@ const HOST_LAYERS: &[(&str, &[&str])] = &[
 
 /// Back edges that issue 22 ("a one-way host") still has to remove: `(file, used path)`.
 const KNOWN_BACK_EDGES: &[(&str, &str)] = &[
-    ("moc-host/src/bench.rs", "cli::BenchArgs"),
     ("moc-host/src/report/mod.rs", "runner::manifest"),
     ("moc-host/src/report/mod.rs", "slurm::status"),
     ("moc-host/src/report/results.rs", "runner::manifest"),

@@ -8,7 +8,9 @@
 //!   Stable-Baselines3 on the same settings (`PEERS/run.sh sb3_pendulum_speed.py N`, one
 //!   thread), then moc; without it and with `T > 1`, moc with its env copies on one thread,
 //!   then on `T`.
-//! - `moc bench ppo-learning`: learning against SB3 per seed, Welch's test.
+//! - `moc bench ppo-learning`: learning against SB3 per seed, Welch's test; on Pendulum-v1 the
+//!   mean return of the last training episodes, on any other env ([`learning`]) evaluation
+//!   curves on the same episodes on both sides, from a named PPO preset.
 //! - `moc bench sweep --jobs J`: a sweep's throughput with `--jobs J` over `--jobs 1`.
 //! - `moc bench moc-overhead`: MOC's wall time over plain PPO's.
 //!
@@ -20,6 +22,8 @@ use std::process::Command;
 use anyhow::Context;
 
 use crate::train::{NoObserver, RunSpec, train};
+
+mod learning;
 
 /// Repeated measurements of one figure.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -146,10 +150,67 @@ pub fn rl_zoo_pendulum_agent() -> serde_json::Value {
     })
 }
 
+/// What `moc bench` runs: the benchmark and its options (the command line's `moc bench`
+/// flags, converted by `cli`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BenchOptions {
+    /// Which benchmark: `ppo`, `ppo-learning`, `sweep`, `moc-overhead`, `render`.
+    pub which: String,
+    /// Env for the training benchmarks.
+    pub env: String,
+    /// Env steps for the training benchmarks (`None`: the benchmark's default).
+    pub steps: Option<u64>,
+    /// Run the peer (SB3) beside moc.
+    pub peer: bool,
+    /// Pairs (or repeats) run back to back.
+    pub pairs: usize,
+    /// Threads stepping the env copies of a run.
+    pub threads: usize,
+    /// Directory of the peer scripts (`None`: [`peers_dir`]'s default).
+    pub peers: Option<PathBuf>,
+    /// Agent settings over the benchmark's, `KEY=VALUE`.
+    pub set: Vec<String>,
+    /// `ppo-learning`: seeds `0..N` a side.
+    pub seeds: usize,
+    /// `sweep`: parallel runs compared with one at a time.
+    pub jobs: usize,
+    /// `ppo-learning` off Pendulum: the PPO preset the settings start from (`None`: `sb3`).
+    pub preset: Option<String>,
+    /// `ppo-learning` off Pendulum: evaluation period in env steps (`None`: a twentieth of
+    /// the budget).
+    pub eval_every: Option<u64>,
+    /// `ppo-learning` off Pendulum: episodes per evaluation.
+    pub eval_episodes: usize,
+    /// `ppo-learning` off Pendulum: where the curves, plot and summary go.
+    pub out: Option<PathBuf>,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        Self {
+            which: String::new(),
+            env: "classic/pendulum".into(),
+            steps: None,
+            peer: false,
+            pairs: 5,
+            threads: 1,
+            peers: None,
+            set: vec![],
+            seeds: 10,
+            jobs: 2,
+            preset: None,
+            eval_every: None,
+            eval_episodes: 10,
+            out: None,
+        }
+    }
+}
+
 /// Runs a benchmark.
-pub fn cli_bench(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+pub fn run_bench(args: &BenchOptions) -> anyhow::Result<()> {
     match args.which.as_str() {
         "ppo" => bench_ppo(args),
+        "ppo-learning" if args.env != "classic/pendulum" => learning::run(args),
         "ppo-learning" => bench_ppo_learning(args),
         "sweep" => bench_sweep(args),
         "moc-overhead" => bench_moc_overhead(&args.env, args.steps.unwrap_or(20_000), args.pairs),
@@ -186,7 +247,7 @@ enum Baseline {
     OneThread,
 }
 
-fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+fn bench_ppo(args: &BenchOptions) -> anyhow::Result<()> {
     let (env, steps) = (args.env.as_str(), args.steps.unwrap_or(20_000));
     if args.pairs == 0 {
         anyhow::bail!("--pairs 0: need at least one measurement");
@@ -327,16 +388,13 @@ fn bench_ppo(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
 /// the settings of `moc bench ppo`: the mean return of the last 20 training episodes after
 /// `S` env steps (default 100k), seeds `0..N`; with `--peer`, SB3 on the same settings and
 /// seeds (`sb3_pendulum_learn.py S SEED`, run before moc for each seed) and Welch's test.
-fn bench_ppo_learning(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+fn bench_ppo_learning(args: &BenchOptions) -> anyhow::Result<()> {
     use crate::report::stats::{mean, std, welch};
     if args.seeds < 2 {
         anyhow::bail!(
             "--seeds {}: Welch's test needs at least 2 seeds",
             args.seeds
         );
-    }
-    if args.env != "classic/pendulum" {
-        anyhow::bail!("ppo-learning: the peer is SB3 on Pendulum-v1 (--env classic/pendulum)");
     }
     let steps = args.steps.unwrap_or(100_000);
     let agent = bench_agent(&args.set)?;
@@ -423,7 +481,7 @@ fn bench_ppo_learning(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
 /// `moc bench ppo`) on `E` for `N` env steps each, one final evaluation episode; each pair runs
 /// it with `--jobs 1`, then `--jobs J`, into fresh temporary directories, and the ratio is
 /// the wall-time ratio (same work).
-fn bench_sweep(args: &crate::cli::BenchArgs) -> anyhow::Result<()> {
+fn bench_sweep(args: &BenchOptions) -> anyhow::Result<()> {
     if args.jobs < 2 || args.pairs == 0 {
         anyhow::bail!("sweep: needs --jobs 2 or more and --pairs 1 or more");
     }

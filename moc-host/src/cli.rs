@@ -292,9 +292,44 @@ pub struct BenchArgs {
     /// `ppo-learning`: seeds `0..N` (a side).
     #[arg(long, default_value_t = 10)]
     pub seeds: usize,
-    /// `sweep`: parallel runs compared with one at a time.
+    /// `sweep`: parallel runs compared with one at a time; `ppo-learning` off Pendulum: seeds
+    /// run at once (each moc's run and its peer's process).
     #[arg(long, default_value_t = 2)]
     pub jobs: usize,
+    /// `ppo-learning` off Pendulum: the PPO preset (`paper`, `sb3`; default `sb3`) under `--set`.
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// `ppo-learning` off Pendulum: evaluation period in env steps (default: budget / 20).
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+    /// `ppo-learning` off Pendulum: episodes per evaluation.
+    #[arg(long, default_value_t = 10)]
+    pub eval_episodes: usize,
+    /// `ppo-learning` off Pendulum: output directory of the curves (default
+    /// `runs/bench-ppo-learning`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+impl From<BenchArgs> for crate::bench::BenchOptions {
+    fn from(a: BenchArgs) -> Self {
+        Self {
+            which: a.which,
+            env: a.env,
+            steps: a.steps,
+            peer: a.peer,
+            pairs: a.pairs,
+            threads: a.threads,
+            peers: a.peers,
+            set: a.set,
+            seeds: a.seeds,
+            jobs: a.jobs,
+            preset: a.preset,
+            eval_every: a.eval_every,
+            eval_episodes: a.eval_episodes,
+            out: a.out,
+        }
+    }
 }
 
 /// Exit status when some runs of a sweep failed (the report lists them); invalid input and I/O
@@ -378,7 +413,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Run(args) => return run_manifest(&args),
         Command::Report(args) => report(args)?,
         Command::Render(args) => render(args)?,
-        Command::Bench(args) => crate::bench::cli_bench(&args)?,
+        Command::Bench(args) => crate::bench::run_bench(&args.into())?,
         Command::Slurm(args) => slurm_command(args, cli.plugins)?,
     }
     Ok(ExitCode::SUCCESS)

@@ -10,6 +10,26 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{EvalRow, Trainer, crossed, first_non_finite, mix, streams};
 
+/// The seeds of episode `k` of evaluation `eval_index` of a run seeded `run_seed`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EpisodeSeeds {
+    /// The seed of the `ChaCha8Rng` that draws the episode's task
+    /// (`Environment::evaluation_task`).
+    pub task: u64,
+    /// The seed of the episode's reset.
+    pub reset: u64,
+}
+
+/// The seeds every evaluation uses, so that a peer (`moc bench ppo-learning --peer`) can play
+/// the same episodes.
+pub fn evaluation_episode_seeds(run_seed: u64, eval_index: u64, k: usize) -> EpisodeSeeds {
+    let base = mix(mix(run_seed, streams::EVALUATION), eval_index);
+    EpisodeSeeds {
+        task: mix(base, 2 * k as u64 + 1),
+        reset: mix(base, 2 * k as u64),
+    }
+}
+
 impl Trainer<'_> {
     /// Whether the update that started at `steps_before` ends with an evaluation: one every
     /// `eval_every` env steps, and one at the end of the budget.
@@ -51,12 +71,12 @@ impl Trainer<'_> {
         let max_len = env.spec().episode_length.saturating_mul(2) + 10;
         let context_dim = self.curriculum.context_dim();
         let (mut ret_sum, mut frac_sum, mut solved) = (0.0f64, 0.0f64, 0usize);
-        let base = mix(mix(self.spec.seed, streams::EVALUATION), eval_index);
         let episodes = self.spec.eval_episodes;
         let where_ = |k: usize, t: usize| format!("evaluation {eval_index}, episode {k}, step {t}");
         for k in 0..episodes {
             // A task of the env's own distribution, and the context the curriculum gives for it.
-            let mut task_rng = ChaCha8Rng::seed_from_u64(mix(base, 2 * k as u64 + 1));
+            let seeds = evaluation_episode_seeds(self.spec.seed, eval_index, k);
+            let mut task_rng = ChaCha8Rng::seed_from_u64(seeds.task);
             let task = env.evaluation_task(&mut task_rng);
             let ctx = self.curriculum.evaluation_context(&task);
             if ctx.len() != context_dim {
@@ -66,7 +86,7 @@ impl Trainer<'_> {
                 );
             }
             let mut obs = env
-                .reset(mix(base, 2 * k as u64), &task)
+                .reset(seeds.reset, &task)
                 .context("evaluation reset")?;
             let mut ret = 0.0f64;
             let mut info = Info::default();

@@ -1,21 +1,37 @@
-//! PPO's hyper-parameters ([`PpoConfig`], SB3's names), their checks, `--set` parsing and the
-//! plugin registration.
+//! PPO's hyper-parameters ([`PpoConfig`], SB3's names), the named presets (`paper`, `sb3`),
+//! their checks, `--set` parsing and the plugin registration.
+
+use std::collections::BTreeSet;
 
 use moc_api::agent::{Agent, AgentConfig, AgentInit};
 use moc_api::error::{MocError, Result};
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use super::PpoAgent;
 use crate::numeric::dense::Activation;
 
-/// PPO hyper-parameters, named as in Stable-Baselines3; defaults are the MOC paper's table
-/// where it gives one, SB3's otherwise. Differences from SB3's defaults: `n_steps` 5000
-/// (SB3 2048), `batch_size` 128 (64), `gamma` 0.9995 (0.99), `clip_range` 0.3 (0.2),
-/// `learning_rate` 2.5e-4 (3e-4), `max_grad_norm` 10 (0.5; not from the paper: a large bound
-/// so that the clip rarely acts), `activation` relu (tanh).
+/// PPO hyper-parameters, named as in Stable-Baselines3, starting from a named preset
+/// (`preset`, default `paper`); every field given explicitly (in the table or by `--set`)
+/// overrides the preset, whatever the order.
+///
+/// - `paper`: the MOC paper's table (appendix, PPO hyper-parameters) where it gives a value:
+///   `n_steps` 5000, `batch_size` 128, `gamma` 0.9995, `clip_range` 0.3, `learning_rate`
+///   2.5e-4, `activation` relu; `max_grad_norm` 10 is not from the paper (a large bound so that
+///   the clip rarely acts); the rest are SB3's.
+/// - `sb3`: Stable-Baselines3's PPO defaults (`ppo/ppo.py` and `ActorCriticPolicy` in
+///   `common/policies.py`, SB3 2.9): `learning_rate` 3e-4, `n_steps` 2048, `batch_size` 64,
+///   `n_epochs` 10, `gamma` 0.99, `gae_lambda` 0.95, `clip_range` 0.2, `ent_coef` 0,
+///   `vf_coef` 0.5, `max_grad_norm` 0.5, `net_arch` 64x64, `activation` tanh,
+///   `log_std_init` 0, `ortho_init` true, `normalize_advantage` true.
+///
+/// `q_coef` (0.5) is moc's own in both (the Q head SB3 has not; its own gradient clip, so
+/// it never changes the policy's and value's steps).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(remote = "Self", default, deny_unknown_fields)]
 pub struct PpoConfig {
+    /// The preset the fields start from: `paper` or `sb3` ([`PpoConfig::PRESETS`]).
+    #[serde(serialize_with = "preset_name", deserialize_with = "preset_of_name")]
+    pub preset: &'static str,
     /// Steps per env copy between updates (rollout length).
     pub n_steps: usize,
     /// Minibatch size.
@@ -51,11 +67,38 @@ pub struct PpoConfig {
     /// zero biases); `false`: PyTorch's default `nn.Linear` init (uniform in `+-1/sqrt(d_in)`)
     /// with the policy head scaled by 0.01.
     pub ortho_init: bool,
+    /// The fields given explicitly (kept over a preset chosen later); not serialised.
+    #[serde(skip)]
+    pub explicit: ExplicitFields,
 }
 
+/// The names of the fields of a [`PpoConfig`] given explicitly, so that a `preset` set after
+/// them keeps them. Bookkeeping, not a setting: two configs with the same values are equal
+/// whatever their explicit fields.
+#[derive(Clone, Debug, Default)]
+pub struct ExplicitFields(pub BTreeSet<String>);
+
+impl PartialEq for ExplicitFields {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+/// The `paper` preset (today's default).
 impl Default for PpoConfig {
     fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl PpoConfig {
+    /// The named presets, the default first.
+    pub const PRESETS: &[&str] = &["paper", "sb3"];
+
+    /// The MOC paper's table (see [`PpoConfig`]).
+    fn paper() -> Self {
         Self {
+            preset: "paper",
             n_steps: 5000,
             batch_size: 128,
             n_epochs: 10,
@@ -72,11 +115,123 @@ impl Default for PpoConfig {
             log_std_init: 0.0,
             normalize_advantage: true,
             ortho_init: true,
+            explicit: ExplicitFields::default(),
         }
+    }
+
+    /// Stable-Baselines3's PPO defaults (see [`PpoConfig`]).
+    fn sb3() -> Self {
+        Self {
+            preset: "sb3",
+            n_steps: 2048,
+            batch_size: 64,
+            n_epochs: 10,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip_range: 0.2,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            q_coef: 0.5,
+            max_grad_norm: 0.5,
+            learning_rate: 3e-4,
+            net_arch: vec![64, 64],
+            activation: Activation::Tanh,
+            log_std_init: 0.0,
+            normalize_advantage: true,
+            ortho_init: true,
+            explicit: ExplicitFields::default(),
+        }
+    }
+
+    /// The preset `name` ([`PpoConfig::PRESETS`]); an unknown name is an error listing them.
+    pub fn preset(name: &str) -> Result<Self> {
+        match name.trim() {
+            "paper" => Ok(Self::paper()),
+            "sb3" => Ok(Self::sb3()),
+            other => Err(MocError::invalid(format!(
+                "agent `ppo`: preset = \"{other}\" is unknown (valid: {})",
+                Self::PRESETS.join(", ")
+            ))),
+        }
+    }
+
+    /// Switches to the preset `name`, keeping the explicit fields.
+    fn apply_preset(&mut self, name: &str) -> Result<()> {
+        let mut next = Self::preset(name)?;
+        let mine = fields_json(self);
+        let mut merged = fields_json(&next);
+        for key in &self.explicit.0 {
+            if let Some(v) = mine.get(key) {
+                merged.insert(key.clone(), v.clone());
+            }
+        }
+        let explicit = std::mem::take(&mut self.explicit);
+        next = PpoConfig::deserialize(serde_json::Value::Object(merged))
+            .map_err(|e| MocError::invalid(format!("agent `ppo`: {e}")))?;
+        next.explicit = explicit;
+        *self = next;
+        Ok(())
     }
 }
 
-const KEYS: &str = "n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, ent_coef, \
+/// The fields of `config` as a JSON object (its preset included).
+fn fields_json(config: &PpoConfig) -> serde_json::Map<String, serde_json::Value> {
+    match PpoConfig::serialize(config, serde_json::value::Serializer) {
+        Ok(serde_json::Value::Object(map)) => map,
+        other => unreachable!("a PPO config serialises to an object, got {other:?}"),
+    }
+}
+
+fn preset_name<S: Serializer>(name: &&'static str, s: S) -> std::result::Result<S::Ok, S::Error> {
+    s.serialize_str(name)
+}
+
+fn preset_of_name<'de, D: Deserializer<'de>>(d: D) -> std::result::Result<&'static str, D::Error> {
+    let name = String::deserialize(d)?;
+    PpoConfig::preset(&name)
+        .map(|p| p.preset)
+        .map_err(serde::de::Error::custom)
+}
+
+/// Every field and `preset`, in the struct's order.
+impl Serialize for PpoConfig {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        PpoConfig::serialize(self, s)
+    }
+}
+
+/// The table's `preset` (default `paper`) first, then every field the table gives over it;
+/// those fields are the config's explicit ones.
+impl<'de> Deserialize<'de> for PpoConfig {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::Error;
+        let table = serde_json::Map::<String, serde_json::Value>::deserialize(d)?;
+        let name = match table.get("preset") {
+            None => "paper",
+            Some(serde_json::Value::String(s)) => s.as_str(),
+            Some(other) => {
+                return Err(D::Error::custom(format!(
+                    "agent `ppo`: preset = {other} must be a name (valid: {})",
+                    Self::PRESETS.join(", ")
+                )));
+            }
+        };
+        let mut merged = fields_json(&Self::preset(name).map_err(D::Error::custom)?);
+        merged.extend(table.clone());
+        let mut config =
+            PpoConfig::deserialize(serde_json::Value::Object(merged)).map_err(D::Error::custom)?;
+        config.explicit = ExplicitFields(
+            table
+                .keys()
+                .filter(|k| k.as_str() != "preset")
+                .cloned()
+                .collect(),
+        );
+        Ok(config)
+    }
+}
+
+const KEYS: &str = "preset, n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, ent_coef, \
                     vf_coef, q_coef, max_grad_norm, learning_rate, net_arch, activation, \
                     log_std_init, normalize_advantage, ortho_init";
 
@@ -133,6 +288,7 @@ impl AgentConfig for PpoConfig {
                 .map_err(|e| MocError::invalid(format!("--set {key}={v}: {e}")))
         }
         match key {
+            "preset" => return self.apply_preset(value),
             "n_steps" => self.n_steps = num(key, value)?,
             "batch_size" => self.batch_size = num(key, value)?,
             "n_epochs" => self.n_epochs = num(key, value)?,
@@ -174,6 +330,7 @@ impl AgentConfig for PpoConfig {
                 )));
             }
         }
+        self.explicit.0.insert(key.to_string());
         self.validate()
     }
 }
