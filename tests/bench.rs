@@ -12,7 +12,9 @@ use moc_host::train::{NoObserver, RunSpec, train};
 use serde_json::{Value, json};
 
 /// The fake peer: `speed` figures are 1000.5, 2000.5, ... by call; `learn` figures are
-/// -150 - 7 * seed - call (so no two are equal); any other script fails with a traceback.
+/// -150 - 7 * seed - call (so no two are equal); `sb3_learning.py SPEC` prints a two-point
+/// curve whose final fractional success is 0.25, 0.375, 0.5 for the spec's seed 0, 1, 2; any
+/// other script fails with a traceback.
 const FAKE_RUN_SH: &str = r#"#!/bin/sh
 here=$(cd "$(dirname "$0")" && pwd)
 echo "$*" >> "$here/calls.log"
@@ -21,6 +23,10 @@ echo "loading the peer venv"
 case "$1" in
   sb3_pendulum_speed.py) echo "$((n * 1000)).5" ;;
   sb3_pendulum_learn.py) echo "-$((150 + 7 * $3 + n)).25" ;;
+  sb3_learning.py)
+    seed=$(sed -n 's/.*"seed":\([0-9]*\).*/\1/p' "$2")
+    case "$seed" in 0) f=0.25 ;; 1) f=0.375 ;; *) f=0.5 ;; esac
+    echo "{\"curve\": [[0, 1.5, 0.0, 0.0], [2048, 2.5, $f, 0.0]], \"wall_seconds\": 1.0}" ;;
   *) echo "Traceback (most recent call last):" >&2; echo "FakePeerError: no $1" >&2; exit 3 ;;
 esac
 "#;
@@ -408,4 +414,115 @@ fn bench_moc_overhead_divides_moc_by_ppo_per_round() {
         assert_eq!(samples(&out[k]).len(), 3, "{k}");
         assert_summary(&out[k], k);
     }
+}
+
+/// `moc bench ppo-learning` off Pendulum. Catches swapped sides (SB3's finals must be the fake
+/// peer's 0.25 / 0.375 / 0.5 and moc's those of a fresh `train` of each seed, bit for bit),
+/// a peer given other settings, seeds or evaluation episodes than moc's run, a Welch statistic
+/// not computed from the two final lists, and a missing curve file.
+#[test]
+fn bench_ppo_learning_off_pendulum_compares_the_final_evaluations_side_by_side() {
+    let peers = fake_peers();
+    let out = tempfile::tempdir().unwrap();
+    let (p, o) = (peers.path().to_str().unwrap(), out.path().to_str().unwrap());
+    let (code, summary, err) = bench(&[
+        "ppo-learning",
+        "--env",
+        "point-maze",
+        "--peer",
+        "--peers",
+        p,
+        "--seeds",
+        "3",
+        "--jobs",
+        "2",
+        "--steps",
+        "2048",
+        "--preset",
+        "sb3",
+        "--set",
+        "n_steps=256",
+        "--eval-every",
+        "1024",
+        "--eval-episodes",
+        "2",
+        "--out",
+        o,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let mut logged = calls(peers.path());
+    logged.sort();
+    let want: Vec<String> = (0..3)
+        .map(|s| {
+            let spec = std::fs::canonicalize(out.path().join(format!("peer/seed-{s}.json")));
+            format!("sb3_learning.py {}", spec.unwrap().display())
+        })
+        .collect();
+    assert_eq!(logged, want);
+    let finals = |side: &str| -> Vec<f64> {
+        serde_json::from_value(summary[side]["final_fractional_success"]["values"].clone())
+            .unwrap_or_else(|e| panic!("{side}: {e} in {summary}"))
+    };
+    assert_eq!(
+        finals("sb3"),
+        [0.25, 0.375, 0.5],
+        "SB3's side is the peer's"
+    );
+    let agent = summary["agent"].clone();
+    assert_eq!(agent["preset"], "sb3");
+    assert_eq!(
+        (agent["n_steps"].as_u64(), agent["batch_size"].as_u64()),
+        (Some(256), Some(64))
+    );
+    moc_host::link_builtin_plugins();
+    let ours = finals("moc");
+    for seed in 0..3u64 {
+        let spec = RunSpec {
+            env: json!({ "type": "point-maze" }),
+            agent: agent.clone(),
+            budget: 2048,
+            seed,
+            n_envs: 4,
+            eval_every: 1024,
+            eval_episodes: 2,
+            ..RunSpec::default()
+        };
+        let run = train(&spec, None, &mut NoObserver).unwrap();
+        let last = run.eval_rows.last().unwrap();
+        assert_eq!(
+            last.fractional_success.to_bits(),
+            ours[seed as usize].to_bits(),
+            "seed {seed}: moc's side is train(seed {seed})"
+        );
+        // The peer's spec: the same settings, seed, budget and evaluation episodes.
+        let text = std::fs::read_to_string(out.path().join(format!("peer/seed-{seed}.json")));
+        let peer: Value = serde_json::from_str(&text.unwrap()).unwrap();
+        assert_eq!(peer["agent"], agent);
+        assert_eq!(
+            (peer["seed"].as_u64(), peer["budget"].as_u64()),
+            (Some(seed), Some(2048))
+        );
+        let first = moc_host::train::evaluation_episode_seeds(seed, 1, 1);
+        assert_eq!(
+            peer["evaluations"][1][1]["reset_seed"].as_u64(),
+            Some(first.reset)
+        );
+        assert_eq!(peer["evaluations"][0].as_array().map(Vec::len), Some(2));
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let var = |v: &[f64]| {
+        let m = mean(v);
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64
+    };
+    let theirs = [0.25, 0.375, 0.5];
+    let w = &summary["welch_final_fractional_success_moc_minus_sb3"];
+    let difference = mean(&ours) - mean(&theirs);
+    assert_close(w["difference"].as_f64().unwrap(), difference, "difference");
+    let t = difference / (var(&ours) / 3.0 + var(&theirs) / 3.0).sqrt();
+    assert_close(w["t"].as_f64().unwrap(), t, "t");
+    for file in ["curves.csv", "curves.png", "summary.json"] {
+        assert!(out.path().join(file).exists(), "{file} written");
+    }
+    let csv = std::fs::read_to_string(out.path().join("curves.csv")).unwrap();
+    assert!(csv.contains("sb3,1,2048,2.5,0.375,0"), "{csv}");
 }

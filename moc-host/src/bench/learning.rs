@@ -36,7 +36,10 @@ type Row = [f64; 4];
 /// `moc bench ppo-learning` off Pendulum (see the module's comment).
 pub(super) fn run(opts: &BenchOptions) -> anyhow::Result<()> {
     if opts.seeds < 2 {
-        anyhow::bail!("--seeds {}: Welch's test needs at least 2 seeds", opts.seeds);
+        anyhow::bail!(
+            "--seeds {}: Welch's test needs at least 2 seeds",
+            opts.seeds
+        );
     }
     if opts.eval_episodes == 0 {
         anyhow::bail!("--eval-episodes 0: the benchmark compares evaluations");
@@ -61,31 +64,30 @@ pub(super) fn run(opts: &BenchOptions) -> anyhow::Result<()> {
     let mut curves: [Vec<Vec<Row>>; 2] = [vec![], vec![]];
     let seeds: Vec<u64> = (0..opts.seeds as u64).collect();
     for batch in seeds.chunks(opts.jobs.max(1)) {
-        let results: Vec<anyhow::Result<(Vec<Row>, Option<Vec<Row>>)>> =
-            std::thread::scope(|s| {
-                let handles: Vec<_> = batch
-                    .iter()
-                    .map(|&seed| {
-                        let spec = RunSpec {
-                            env: serde_json::json!({ "type": opts.env }),
-                            agent: agent.clone(),
-                            budget: steps,
-                            seed,
-                            n_envs: N_ENVS,
-                            env_threads: opts.threads,
-                            eval_every,
-                            eval_episodes: opts.eval_episodes,
-                            ..RunSpec::default()
-                        };
-                        let (peers, out) = (&peers, &out);
-                        s.spawn(move || both_sides(opts.peer, peers, out, &spec, eval_every))
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| h.join().expect("a seed's thread does not panic"))
-                    .collect()
-            });
+        let results: Vec<anyhow::Result<(Vec<Row>, Option<Vec<Row>>)>> = std::thread::scope(|s| {
+            let handles: Vec<_> = batch
+                .iter()
+                .map(|&seed| {
+                    let spec = RunSpec {
+                        env: serde_json::json!({ "type": opts.env }),
+                        agent: agent.clone(),
+                        budget: steps,
+                        seed,
+                        n_envs: N_ENVS,
+                        env_threads: opts.threads,
+                        eval_every,
+                        eval_episodes: opts.eval_episodes,
+                        ..RunSpec::default()
+                    };
+                    let (peers, out) = (&peers, &out);
+                    s.spawn(move || both_sides(opts.peer, peers, out, &spec, eval_every))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("a seed's thread does not panic"))
+                .collect()
+        });
         for (&seed, result) in batch.iter().zip(results) {
             let (ours, theirs) = result.with_context(|| format!("seed {seed}"))?;
             eprintln!(
@@ -248,6 +250,14 @@ fn aggregate(values: &[f64]) -> serde_json::Value {
     })
 }
 
+/// Welch's t-test of moc's final fractional success against SB3's (moc - SB3).
+fn final_success_test(curves: &[Vec<Vec<Row>>; 2]) -> serde_json::Value {
+    match welch(&finals(&curves[0], 2), &finals(&curves[1], 2)) {
+        Ok(w) => serde_json::json!({ "difference": w.difference, "t": w.t, "df": w.df, "p": w.p }),
+        Err(why) => serde_json::json!({ "undefined": why }),
+    }
+}
+
 /// Writes the CSV, the plot and `summary.json` of the seeds so far; returns the summary.
 fn write_results(
     out: &Path,
@@ -257,13 +267,15 @@ fn write_results(
     agent: &serde_json::Value,
     curves: &[Vec<Vec<Row>>; 2],
 ) -> anyhow::Result<serde_json::Value> {
-    let mut csv = String::from(
-        "side,seed,env_steps,mean_episode_reward,fractional_success,success_rate\n",
-    );
+    let mut csv =
+        String::from("side,seed,env_steps,mean_episode_reward,fractional_success,success_rate\n");
     for (side, runs) in SIDES.iter().zip(curves) {
         for (seed, curve) in runs.iter().enumerate() {
             for r in curve {
-                csv.push_str(&format!("{side},{seed},{},{},{},{}\n", r[0], r[1], r[2], r[3]));
+                csv.push_str(&format!(
+                    "{side},{seed},{},{},{},{}\n",
+                    r[0], r[1], r[2], r[3]
+                ));
             }
         }
     }
@@ -271,10 +283,6 @@ fn write_results(
     crate::fsutil::write_atomic(&path, csv.as_bytes())
         .with_context(|| format!("{}", path.display()))?;
     plot(out, &opts.env, curves).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
-    let welch_json = match welch(&finals(&curves[0], 2), &finals(&curves[1], 2)) {
-        Ok(w) => serde_json::json!({ "difference": w.difference, "t": w.t, "df": w.df, "p": w.p }),
-        Err(why) => serde_json::json!({ "undefined": why }),
-    };
     let side = |i: usize| {
         serde_json::json!({
             "seeds": curves[i].len(),
@@ -294,7 +302,7 @@ fn write_results(
         "moc": side(0),
         "sb3": if opts.peer { side(1) } else { serde_json::Value::Null },
         "welch_final_fractional_success_moc_minus_sb3":
-            if opts.peer { welch_json } else { serde_json::Value::Null },
+            if opts.peer { final_success_test(curves) } else { serde_json::Value::Null },
         "load": load_average(),
     });
     let path = out.join("summary.json");
@@ -312,7 +320,9 @@ fn plot(out: &Path, env: &str, curves: &[Vec<Vec<Row>>; 2]) -> Result<(), String
     };
     let method = |i: usize, col: usize| {
         let runs = &curves[i];
-        let steps: Vec<f64> = runs.first().map_or(vec![], |c| c.iter().map(|r| r[0]).collect());
+        let steps: Vec<f64> = runs
+            .first()
+            .map_or(vec![], |c| c.iter().map(|r| r[0]).collect());
         let points = steps
             .iter()
             .filter_map(|&x| {
@@ -320,7 +330,9 @@ fn plot(out: &Path, env: &str, curves: &[Vec<Vec<Row>>; 2]) -> Result<(), String
                     .iter()
                     .filter_map(|c| c.iter().find(|r| r[0] == x).map(|r| r[col]))
                     .collect();
-                let scores = Scores::single(at.clone()).ok().filter(|_| at.len() == runs.len())?;
+                let scores = Scores::single(at.clone())
+                    .ok()
+                    .filter(|_| at.len() == runs.len())?;
                 Some(CurvePoint {
                     env_steps: x as u64,
                     estimate: boot.estimate(&scores, iqm),
@@ -337,7 +349,10 @@ fn plot(out: &Path, env: &str, curves: &[Vec<Vec<Row>>; 2]) -> Result<(), String
         .into_iter()
         .map(|(metric, col)| CurveGroup {
             metrics: vec![metric],
-            methods: (0..2).filter(|&i| !curves[i].is_empty()).map(|i| method(i, col)).collect(),
+            methods: (0..2)
+                .filter(|&i| !curves[i].is_empty())
+                .map(|i| method(i, col))
+                .collect(),
         })
         .collect();
     let target = crate::report::plots::PlotOut {
@@ -389,5 +404,35 @@ fn print_summary(summary: &serde_json::Value, out: &Path) {
     let w = &summary["welch_final_fractional_success_moc_minus_sb3"];
     if !w.is_null() {
         println!("  Welch's t-test on the final fractional success, moc - SB3: {w}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn side(finals: &[f64]) -> Vec<Vec<Row>> {
+        finals
+            .iter()
+            .map(|&f| vec![[0.0, 1.0, 0.0, 0.0], [8192.0, 2.0, f, 0.0]])
+            .collect()
+    }
+
+    /// Catches swapped sides (the sign), a test on another column or evaluation than the
+    /// final fractional success, and a wrong statistic: the numbers are worked by hand
+    /// (means 0.7083 and 0.375, variances 0.03646 and 0.015625 over 3 seeds each) and agree
+    /// with `scipy.stats.ttest_ind(a, b, equal_var=False)`.
+    #[test]
+    fn welch_on_the_final_success_is_moc_minus_sb3() {
+        let curves = [side(&[0.5, 0.75, 0.875]), side(&[0.25, 0.375, 0.5])];
+        let w = final_success_test(&curves);
+        let close = |key: &str, want: f64| {
+            let got = w[key].as_f64().unwrap();
+            assert!((got - want).abs() < 1e-9, "{key}: {got} != {want}");
+        };
+        close("difference", 1.0 / 3.0);
+        close("t", 2.529_822_128_134_703_5);
+        close("df", 3.448_275_862_068_965_7);
+        close("p", 0.074_588_365_124_703_85);
     }
 }

@@ -85,9 +85,7 @@ impl Trainer<'_> {
                     ctx.len()
                 );
             }
-            let mut obs = env
-                .reset(seeds.reset, &task)
-                .context("evaluation reset")?;
+            let mut obs = env.reset(seeds.reset, &task).context("evaluation reset")?;
             let mut ret = 0.0f64;
             let mut info = Info::default();
             for t in 0..max_len {

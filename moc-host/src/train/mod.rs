@@ -44,8 +44,8 @@ use serde::{Deserialize, Serialize};
 
 pub use checkpoint::{Checkpoint, EpisodeTrace};
 pub use curricula::{NoCurriculum, TeacherCurriculum};
-pub use observer::{NoObserver, TrainObserver};
 pub use evaluate::{EpisodeSeeds, evaluation_episode_seeds};
+pub use observer::{NoObserver, TrainObserver};
 pub use setup::{Learners, PartError, PartKind, build_learners};
 
 use rollout::{HeldTarget, Slot};

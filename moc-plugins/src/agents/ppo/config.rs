@@ -339,5 +339,249 @@ moc_api::register_plugin!(
     Agent,
     "ppo",
     PpoConfig,
-    "PPO: Gaussian policy, GAE, clipped surrogate, Adam; with a Q(s, a, c) critic head for MOC"
+    "PPO: Gaussian policy, GAE, clipped surrogate, Adam; with a Q(s, a, c) critic head for MOC. \
+     Presets (`preset = NAME`; fields given override it): `paper` (the default, the MOC \
+     paper's table): n_steps 5000, batch_size 128, gamma 0.9995, clip_range 0.3, learning_rate \
+     0.00025, max_grad_norm 10, activation relu; `sb3` (Stable-Baselines3's PPO defaults): \
+     n_steps 2048, batch_size 64, gamma 0.99, clip_range 0.2, learning_rate 0.0003, \
+     max_grad_norm 0.5, activation tanh; both: n_epochs 10, gae_lambda 0.95, ent_coef 0, \
+     vf_coef 0.5, q_coef 0.5, net_arch [64,64], log_std_init 0, normalize_advantage true, \
+     ortho_init true"
 );
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use moc_api::registry::{PluginKind, config_json, typed_config};
+
+    /// Stable-Baselines3's defaults by name, as `PPO.__init__` (ppo/ppo.py) and
+    /// `ActorCriticPolicy.__init__` (common/policies.py) give them, typed from the source
+    /// (SB3 2.9), not from [`PpoConfig::sb3`].
+    const SB3_DEFAULTS: &[(&str, &str)] = &[
+        ("learning_rate", "0.0003"),
+        ("n_steps", "2048"),
+        ("batch_size", "64"),
+        ("n_epochs", "10"),
+        ("gamma", "0.99"),
+        ("gae_lambda", "0.95"),
+        ("clip_range", "0.2"),
+        ("ent_coef", "0.0"),
+        ("vf_coef", "0.5"),
+        ("max_grad_norm", "0.5"),
+        ("normalize_advantage", "true"),
+        ("net_arch", "[64,64]"),
+        ("activation", "\"tanh\""),
+        ("log_std_init", "0.0"),
+        ("ortho_init", "true"),
+    ];
+
+    /// The MOC paper's table, by name (moc's defaults before the presets).
+    const PAPER_TABLE: &[(&str, &str)] = &[
+        ("n_steps", "5000"),
+        ("batch_size", "128"),
+        ("gamma", "0.9995"),
+        ("clip_range", "0.3"),
+        ("learning_rate", "0.00025"),
+        ("max_grad_norm", "10.0"),
+        ("activation", "\"relu\""),
+    ];
+
+    fn registry_config(table: serde_json::Value) -> Result<Box<dyn AgentConfig>> {
+        crate::link();
+        typed_config::<dyn AgentConfig>(PluginKind::Agent, &table)
+    }
+
+    fn json_of(cfg: &dyn AgentConfig) -> serde_json::Value {
+        config_json(cfg).unwrap()
+    }
+
+    fn value_of(config: &PpoConfig, key: &str) -> String {
+        fields_json(config)[key].to_string()
+    }
+
+    #[test]
+    fn the_sb3_preset_is_sb3s_named_defaults() {
+        let sb3 = PpoConfig::preset("sb3").unwrap();
+        for (key, want) in SB3_DEFAULTS {
+            let got = value_of(&sb3, key);
+            // f32 fields print their f64 widening; compare as numbers where they are numbers.
+            match (got.parse::<f64>(), want.parse::<f64>()) {
+                (Ok(g), Ok(w)) => assert!((g - w).abs() <= 1e-7 * w.abs(), "sb3 {key}: {g} != {w}"),
+                _ => assert_eq!(&got, want, "sb3 {key}"),
+            }
+        }
+        assert_eq!(
+            sb3.q_coef, 0.5,
+            "moc's own Q head, the same in both presets"
+        );
+        // Every field of the config is either one of SB3's named defaults or moc's own.
+        let named: BTreeSet<&str> = SB3_DEFAULTS.iter().map(|(k, _)| *k).collect();
+        for key in fields_json(&sb3).keys() {
+            assert!(
+                named.contains(key.as_str()) || ["preset", "q_coef"].contains(&key.as_str()),
+                "field {key} is not checked against SB3"
+            );
+        }
+    }
+
+    #[test]
+    fn the_paper_preset_is_the_table_and_the_default() {
+        let paper = PpoConfig::preset("paper").unwrap();
+        assert_eq!(paper, PpoConfig::default());
+        assert_eq!(PpoConfig::default().preset, "paper");
+        for (key, want) in PAPER_TABLE {
+            let got = value_of(&paper, key);
+            match (got.parse::<f64>(), want.parse::<f64>()) {
+                (Ok(g), Ok(w)) => {
+                    assert!((g - w).abs() <= 1e-7 * w.abs(), "paper {key}: {g} != {w}")
+                }
+                _ => assert_eq!(&got, want, "paper {key}"),
+            }
+        }
+        // Outside the table both presets are SB3's.
+        let sb3 = fields_json(&PpoConfig::preset("sb3").unwrap());
+        let paper = fields_json(&paper);
+        for (key, v) in &sb3 {
+            if key != "preset" && !PAPER_TABLE.iter().any(|(k, _)| k == key) {
+                assert_eq!(&paper[key], v, "{key} is SB3's in the paper preset");
+            }
+        }
+    }
+
+    #[test]
+    fn explicit_fields_override_the_preset_in_either_order() {
+        // On the command line (`--set`), both orders.
+        for order in [["preset=sb3", "gamma=0.9"], ["gamma=0.9", "preset=sb3"]] {
+            let mut cfg = registry_config(serde_json::json!({ "type": "ppo" })).unwrap();
+            for kv in order {
+                let (k, v) = kv.split_once('=').unwrap();
+                cfg.set(k, v).unwrap();
+            }
+            let j = json_of(&*cfg);
+            assert_eq!(j["preset"], "sb3", "{order:?}");
+            assert!(
+                (j["gamma"].as_f64().unwrap() - 0.9).abs() < 1e-6,
+                "{order:?}: {j}"
+            );
+            assert_eq!(j["n_steps"], 2048, "{order:?}: the rest is sb3's");
+            assert_eq!(j["activation"], "tanh", "{order:?}");
+        }
+        // In a manifest's table, both orders of the keys.
+        for text in [
+            "type = \"ppo\"\npreset = \"sb3\"\nn_steps = 512\n",
+            "type = \"ppo\"\nn_steps = 512\npreset = \"sb3\"\n",
+        ] {
+            let table: serde_json::Value = toml::from_str(text).unwrap();
+            let j = json_of(&*registry_config(table).unwrap());
+            assert_eq!(j["n_steps"], 512, "{text}");
+            assert_eq!(j["batch_size"], 64, "{text}: the rest is sb3's");
+        }
+        // A field from the table survives a preset given later by `--set`.
+        let table: serde_json::Value = toml::from_str("type = \"ppo\"\nn_steps = 512\n").unwrap();
+        let mut cfg = registry_config(table).unwrap();
+        cfg.set("preset", "sb3").unwrap();
+        let j = json_of(&*cfg);
+        assert_eq!(
+            (j["n_steps"].as_u64(), j["batch_size"].as_u64()),
+            (Some(512), Some(64))
+        );
+        // And going back to paper keeps it too.
+        cfg.set("preset", "paper").unwrap();
+        let j = json_of(&*cfg);
+        assert_eq!(
+            (j["n_steps"].as_u64(), j["batch_size"].as_u64()),
+            (Some(512), Some(128))
+        );
+    }
+
+    #[test]
+    fn an_unknown_preset_is_one_line_listing_the_valid_ones() {
+        let mut cfg = registry_config(serde_json::json!({ "type": "ppo" })).unwrap();
+        let e = cfg.set("preset", "cleanrl").unwrap_err().to_string();
+        assert!(e.contains("cleanrl") && e.contains("paper, sb3"), "{e}");
+        assert!(!e.contains('\n'), "{e}");
+        let e = registry_config(serde_json::json!({ "type": "ppo", "preset": "zoo" }))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("preset") && e.contains("zoo") && e.contains("paper, sb3"),
+            "{e}"
+        );
+        assert!(!e.contains('\n'), "{e}");
+        let e = registry_config(serde_json::json!({ "type": "ppo", "preset": 3 }))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("preset") && e.contains("paper, sb3"), "{e}");
+    }
+
+    #[test]
+    fn a_config_round_trips_with_its_preset_and_fields() {
+        let table: serde_json::Value =
+            toml::from_str("type = \"ppo\"\npreset = \"sb3\"\nlearning_rate = 0.001\n").unwrap();
+        let cfg = registry_config(table).unwrap();
+        let j = json_of(&*cfg);
+        let back = json_of(&*registry_config(j.clone()).unwrap());
+        assert_eq!(back, j);
+        assert_eq!(j["preset"], "sb3");
+        assert!((j["learning_rate"].as_f64().unwrap() - 1e-3).abs() < 1e-9);
+        // Through TOML text, as a manifest stores it.
+        let text = toml::to_string(&j).unwrap();
+        let again: serde_json::Value = toml::from_str(&text).unwrap();
+        assert_eq!(json_of(&*registry_config(again).unwrap()), j);
+    }
+
+    #[test]
+    fn moc_plugins_lists_both_presets_with_their_values() {
+        crate::link();
+        let info = moc_api::registry::plugins()
+            .into_iter()
+            .find(|p| p.name == "ppo")
+            .unwrap();
+        let d = &info.description;
+        let (paper, sb3) = (
+            fields_json(&PpoConfig::preset("paper").unwrap()),
+            fields_json(&PpoConfig::preset("sb3").unwrap()),
+        );
+        let segment = |name: &str| {
+            let start = d
+                .find(name)
+                .unwrap_or_else(|| panic!("{name} missing in: {d}"));
+            let rest = &d[start..];
+            rest[..rest.find(';').unwrap_or(rest.len())].to_string()
+        };
+        let (in_paper, in_sb3, in_both) = (segment("`paper`"), segment("`sb3`"), segment("both:"));
+        for (key, p) in &paper {
+            if key == "preset" {
+                continue;
+            }
+            let show = |v: &serde_json::Value| match v {
+                serde_json::Value::Number(n) => {
+                    let x = n.as_f64().unwrap();
+                    format!("{key} {}", x as f32)
+                }
+                serde_json::Value::String(s) => format!("{key} {s}"),
+                other => format!("{key} {other}"),
+            };
+            if p == &sb3[key] {
+                assert!(
+                    in_both.contains(&show(p)),
+                    "`{}` not in: {in_both}",
+                    show(p)
+                );
+            } else {
+                assert!(
+                    in_paper.contains(&show(p)),
+                    "`{}` not in: {in_paper}",
+                    show(p)
+                );
+                assert!(
+                    in_sb3.contains(&show(&sb3[key])),
+                    "`{}` not in: {in_sb3}",
+                    show(&sb3[key])
+                );
+            }
+        }
+    }
+}
