@@ -33,6 +33,9 @@ const SIDES: [&str; 2] = ["moc", "sb3"];
 /// One evaluation: `[env_steps, mean_episode_reward, fractional_success, success_rate]`.
 type Row = [f64; 4];
 
+/// One seed's curves: moc's, and SB3's with `--peer`.
+type SeedCurves = (Vec<Row>, Option<Vec<Row>>);
+
 /// `moc bench ppo-learning` off Pendulum (see the module's comment).
 pub(super) fn run(opts: &BenchOptions) -> anyhow::Result<()> {
     if opts.seeds < 2 {
@@ -64,7 +67,7 @@ pub(super) fn run(opts: &BenchOptions) -> anyhow::Result<()> {
     let mut curves: [Vec<Vec<Row>>; 2] = [vec![], vec![]];
     let seeds: Vec<u64> = (0..opts.seeds as u64).collect();
     for batch in seeds.chunks(opts.jobs.max(1)) {
-        let results: Vec<anyhow::Result<(Vec<Row>, Option<Vec<Row>>)>> = std::thread::scope(|s| {
+        let results: Vec<anyhow::Result<SeedCurves>> = std::thread::scope(|s| {
             let handles: Vec<_> = batch
                 .iter()
                 .map(|&seed| {
@@ -122,7 +125,7 @@ fn both_sides(
     out: &Path,
     spec: &RunSpec,
     eval_every: u64,
-) -> anyhow::Result<(Vec<Row>, Option<Vec<Row>>)> {
+) -> anyhow::Result<SeedCurves> {
     std::thread::scope(|s| {
         let theirs = peer.then(|| s.spawn(|| run_sb3(peers, out, spec, eval_every)));
         let ours = train(spec, None, &mut NoObserver)?;
