@@ -40,7 +40,7 @@ const HOST_LAYERS: &[(&str, &[&str])] = &[
 ];
 
 /// Back edges that issue 22 ("a one-way host") still has to remove: `(file, used path)`.
-const KNOWN_BACK_EDGES: &[(&str, &str)] = &[("moc-host/src/bench.rs", "cli::BenchArgs")];
+const KNOWN_BACK_EDGES: &[(&str, &str)] = &[];
 
 fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

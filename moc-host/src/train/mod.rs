@@ -43,6 +43,7 @@ use serde::{Deserialize, Serialize};
 
 pub use checkpoint::{Checkpoint, EpisodeTrace};
 pub use curricula::{NoCurriculum, TeacherCurriculum};
+pub use evaluate::{EpisodeSeeds, evaluation_episode_seeds};
 pub use observer::{NoObserver, TrainObserver};
 pub use setup::{Learners, PartError, PartKind, build_learners};
 
