@@ -11,10 +11,7 @@ use std::path::{Path, PathBuf};
 const MAX_LINES: usize = 100;
 
 /// Functions still over [`MAX_LINES`]: `(file, function)`.
-const KNOWN_LONG: &[(&str, &str)] = &[
-    ("moc-host/src/bench.rs", "bench_moc_overhead"),
-    ("moc-host/src/bench.rs", "bench_ppo"),
-];
+const KNOWN_LONG: &[(&str, &str)] = &[];
 
 const CRATES: &[&str] = &["moc-api/src", "moc-plugins/src", "envs/src", "moc-host/src"];
 

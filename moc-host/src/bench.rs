@@ -324,41 +324,81 @@ fn bench_ppo(args: &BenchOptions) -> anyhow::Result<()> {
             None => eprintln!("  run {}: moc {v:.0} env-steps/s", i + 1),
         }
     }
+    let measured = PpoMeasured {
+        env,
+        steps,
+        pairs: args.pairs,
+        threads: args.threads,
+        baseline,
+        base_name,
+        agent: &agent,
+        n_envs: spec(1).n_envs,
+        seed: spec(1).seed,
+        moc_env_steps,
+        ours,
+        base,
+        ratios,
+        load_before,
+    };
+    print_ppo(&measured);
+    Ok(())
+}
+
+/// What `moc bench ppo` measured, for its printout.
+struct PpoMeasured<'a> {
+    env: &'a str,
+    steps: u64,
+    pairs: usize,
+    threads: usize,
+    baseline: Baseline,
+    base_name: &'a str,
+    agent: &'a serde_json::Value,
+    n_envs: usize,
+    seed: u64,
+    moc_env_steps: Vec<u64>,
+    ours: Samples,
+    base: Samples,
+    ratios: Samples,
+    load_before: Option<[f64; 3]>,
+}
+
+/// Prints `moc bench ppo`'s min / median / max lines and its JSON line.
+fn print_ppo(m: &PpoMeasured) {
     let load_after = load_average();
-    let threads = if args.threads == 1 {
+    let threads = if m.threads == 1 {
         "one thread".to_string()
     } else {
-        format!("env copies on {} threads", args.threads)
+        format!("env copies on {} threads", m.threads)
     };
     println!(
-        "ppo on {env}, {steps} env steps per run, min / median / max over {} run(s):",
-        args.pairs
+        "ppo on {}, {} env steps per run, min / median / max over {} run(s):",
+        m.env, m.steps, m.pairs
     );
-    println!("  moc ({threads}): {} env-steps/s", ours.show(0));
-    match baseline {
+    println!("  moc ({threads}): {} env-steps/s", m.ours.show(0));
+    match m.baseline {
         Baseline::None => {}
         Baseline::Sb3 => {
             println!(
                 "  Stable-Baselines3 (same settings, one thread): {} env-steps/s",
-                base.show(0)
+                m.base.show(0)
             );
-            println!("  moc / SB3 per pair: {}", ratios.show(2));
+            println!("  moc / SB3 per pair: {}", m.ratios.show(2));
         }
         Baseline::OneThread => {
-            println!("  moc (one thread): {} env-steps/s", base.show(0));
+            println!("  moc (one thread): {} env-steps/s", m.base.show(0));
             println!(
                 "  {} threads / 1 thread per pair: {}",
-                args.threads,
-                ratios.show(2)
+                m.threads,
+                m.ratios.show(2)
             );
         }
     }
     println!(
         "  before: {}; after: {}",
-        show_load(load_before),
+        show_load(m.load_before),
         show_load(load_after)
     );
-    let opt = |s: &Samples| match baseline {
+    let opt = |s: &Samples| match m.baseline {
         Baseline::None => serde_json::Value::Null,
         _ => s.json(),
     };
@@ -366,22 +406,21 @@ fn bench_ppo(args: &BenchOptions) -> anyhow::Result<()> {
         "{}",
         serde_json::json!({
             "bench": "ppo",
-            "env": env,
-            "env_steps": steps,
-            "env_threads": args.threads,
-            "n_envs": spec(1).n_envs,
-            "seed": spec(1).seed,
-            "baseline": base_name,
-            "agent": agent,
-            "moc_env_steps": moc_env_steps,
-            "moc_env_steps_per_second": ours.json(),
-            "baseline_env_steps_per_second": opt(&base),
-            "ratio": opt(&ratios),
-            "load_before": load_before,
+            "env": m.env,
+            "env_steps": m.steps,
+            "env_threads": m.threads,
+            "n_envs": m.n_envs,
+            "seed": m.seed,
+            "baseline": m.base_name,
+            "agent": m.agent,
+            "moc_env_steps": m.moc_env_steps,
+            "moc_env_steps_per_second": m.ours.json(),
+            "baseline_env_steps_per_second": opt(&m.base),
+            "ratio": opt(&m.ratios),
+            "load_before": m.load_before,
             "load_after": load_after,
         })
     );
-    Ok(())
 }
 
 /// `moc bench ppo-learning [--peer] [--seeds N] [--steps S]`: learning on Pendulum-v1 with
@@ -619,22 +658,42 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
     );
     let width = moc_context_width(&moc_spec)?;
     let load_before = load_average();
-    let [
-        mut ppo,
-        mut moc,
-        mut ratios,
-        mut cpu_ratios,
-        mut width_ratios,
-        mut machinery_ratios,
-    ] = std::array::from_fn(|_| Samples::default());
+    let mut samples = OverheadSamples::default();
     let mut env_steps = 0;
     for round in 0..repeats {
+        env_steps = samples.round(round, width, &run)?;
+    }
+    samples.print(env, env_steps, repeats, width, load_before);
+    Ok(())
+}
+
+/// `moc bench moc-overhead`'s samples, one per round each.
+#[derive(Default)]
+struct OverheadSamples {
+    ppo: Samples,
+    moc: Samples,
+    ratios: Samples,
+    cpu_ratios: Samples,
+    width_ratios: Samples,
+    machinery_ratios: Samples,
+}
+
+impl OverheadSamples {
+    /// One round of the three arms, in an order rotated by `round`; prints the round and
+    /// returns the env steps a run trained.
+    fn round(
+        &mut self,
+        round: usize,
+        width: usize,
+        run: &dyn Fn(Option<serde_json::Value>) -> anyhow::Result<crate::train::TrainSummary>,
+    ) -> anyhow::Result<u64> {
         // The arms' order rotates from round to round, so no arm always runs first or last.
         let arms = [
             None,
             Some(serde_json::json!({ "type": "moc" })),
             Some(serde_json::json!({ "type": "zero-context", "width": width })),
         ];
+        let mut env_steps = 0;
         let mut timed = [(0.0, None); 3]; // (wall seconds, training-thread CPU seconds)
         for a in (0..3).map(|i| (i + round) % 3) {
             let c0 = thread_cpu_seconds();
@@ -644,12 +703,12 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
             timed[a] = (r.wall_seconds, cpu);
         }
         let [(p, p_cpu), (m, m_cpu), (z, _)] = timed;
-        width_ratios.0.push(z / p);
-        machinery_ratios.0.push(m / z);
+        self.width_ratios.0.push(z / p);
+        self.machinery_ratios.0.push(m / z);
         let ratio = m / p;
         let cpu = match (m_cpu, p_cpu) {
             (Some(mc), Some(pc)) if pc > 0.0 => {
-                cpu_ratios.0.push(mc / pc);
+                self.cpu_ratios.0.push(mc / pc);
                 format!(", CPU {mc:.2} s / {pc:.2} s = {:.3}", mc / pc)
             }
             _ => String::new(),
@@ -659,59 +718,70 @@ fn bench_moc_overhead(env: &str, steps: u64, repeats: usize) -> anyhow::Result<(
              PPO + {width} zero context values {z:.2} s",
             round + 1,
         );
-        ppo.0.push(p);
-        moc.0.push(m);
-        ratios.0.push(ratio);
+        self.ppo.0.push(p);
+        self.moc.0.push(m);
+        self.ratios.0.push(ratio);
+        Ok(env_steps)
     }
-    let (r, p, m) = (
-        ratios.min_median_max(),
-        ppo.min_median_max(),
-        moc.min_median_max(),
-    );
-    if !cpu_ratios.0.is_empty() {
+
+    /// Prints the min / median / max lines and the JSON line.
+    fn print(
+        &self,
+        env: &str,
+        env_steps: u64,
+        repeats: usize,
+        width: usize,
+        load_before: Option<[f64; 3]>,
+    ) {
+        let (r, p, m) = (
+            self.ratios.min_median_max(),
+            self.ppo.min_median_max(),
+            self.moc.min_median_max(),
+        );
+        if !self.cpu_ratios.0.is_empty() {
+            println!(
+                "CPU time of the training thread (less sensitive to machine load): MOC / PPO {}",
+                self.cpu_ratios.show(3)
+            );
+        }
+        let load_after = load_average();
         println!(
-            "CPU time of the training thread (less sensitive to machine load): MOC / PPO {}",
-            cpu_ratios.show(3)
+            "{env}, {env_steps} env steps, {repeats} rounds (rotating order), {} -> {}: \
+             MOC / PPO min / median / max {} (goal <= 1.10); PPO median {:.2} s, MOC median {:.2} s",
+            show_load(load_before),
+            show_load(load_after),
+            self.ratios.show(3),
+            p.1,
+            m.1
+        );
+        println!(
+            "of which the agent's wider input ({width} context values, zero-context / PPO): {}; \
+             MOC's machinery (MOC / zero-context): {} (min / median / max)",
+            self.width_ratios.show(3),
+            self.machinery_ratios.show(3)
+        );
+        println!(
+            "{}",
+            serde_json::json!({
+                "bench": "moc-overhead",
+                "env": env,
+                "env_steps": env_steps,
+                "repeats": repeats,
+                "context_width": width,
+                "ppo_wall_seconds": self.ppo.0,
+                "moc_wall_seconds": self.moc.0,
+                "ratio_min": r.0,
+                "ratio_median": r.1,
+                "ratio_max": r.2,
+                "moc_over_ppo": self.ratios.json(),
+                "cpu_moc_over_ppo": self.cpu_ratios.json(),
+                "zero_context_over_ppo": self.width_ratios.json(),
+                "moc_over_zero_context": self.machinery_ratios.json(),
+                "load_before": load_before,
+                "load_after": load_after,
+            })
         );
     }
-    let load_after = load_average();
-    println!(
-        "{env}, {env_steps} env steps, {repeats} rounds (rotating order), {} -> {}: \
-         MOC / PPO min / median / max {} (goal <= 1.10); PPO median {:.2} s, MOC median {:.2} s",
-        show_load(load_before),
-        show_load(load_after),
-        ratios.show(3),
-        p.1,
-        m.1
-    );
-    println!(
-        "of which the agent's wider input ({width} context values, zero-context / PPO): {}; \
-         MOC's machinery (MOC / zero-context): {} (min / median / max)",
-        width_ratios.show(3),
-        machinery_ratios.show(3)
-    );
-    println!(
-        "{}",
-        serde_json::json!({
-            "bench": "moc-overhead",
-            "env": env,
-            "env_steps": env_steps,
-            "repeats": repeats,
-            "context_width": width,
-            "ppo_wall_seconds": ppo.0,
-            "moc_wall_seconds": moc.0,
-            "ratio_min": r.0,
-            "ratio_median": r.1,
-            "ratio_max": r.2,
-            "moc_over_ppo": ratios.json(),
-            "cpu_moc_over_ppo": cpu_ratios.json(),
-            "zero_context_over_ppo": width_ratios.json(),
-            "moc_over_zero_context": machinery_ratios.json(),
-            "load_before": load_before,
-            "load_after": load_after,
-        })
-    );
-    Ok(())
 }
 
 /// CPU seconds (user + system) of the calling thread, from `/proc/thread-self/stat` (Linux;
