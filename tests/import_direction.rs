@@ -9,8 +9,9 @@ use std::path::{Path, PathBuf};
 
 /// moc-host's modules and what each may use: train -> run log -> run directory (the plan and
 /// the Slurm record, `rundir`) -> runner (with the runs' status files, `runner::store`) ->
-/// slurm; the report reads run logs and run directories; the commands (envcmd, traincmd,
-/// bench, cli) sit on top.
+/// slurm; the report reads run logs and run directories; render (a run's agent played, and
+/// the report's animations) reads the report's runs; the commands (envcmd, traincmd, bench,
+/// cli) sit on top.
 const HOST_LAYERS: &[(&str, &[&str])] = &[
     ("fsutil", &[]),
     ("train", &["fsutil"]),
@@ -23,17 +24,21 @@ const HOST_LAYERS: &[(&str, &[&str])] = &[
         &["fsutil", "train", "runlog", "rundir", "runner::store"],
     ),
     ("envcmd", &["fsutil", "train"]),
+    (
+        "render",
+        &["fsutil", "train", "runlog", "rundir", "runner", "report"],
+    ),
     ("traincmd", &["fsutil", "train", "runlog", "runner"]),
     (
         "bench",
         &[
-            "fsutil", "train", "runlog", "rundir", "runner", "report", "envcmd",
+            "fsutil", "train", "runlog", "rundir", "runner", "report", "envcmd", "render",
         ],
     ),
     (
         "cli",
         &[
-            "fsutil", "train", "runlog", "rundir", "runner", "slurm", "report", "envcmd",
+            "fsutil", "train", "runlog", "rundir", "runner", "slurm", "report", "envcmd", "render",
             "traincmd", "bench",
         ],
     ),

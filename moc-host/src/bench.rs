@@ -24,6 +24,7 @@ use anyhow::Context;
 use crate::train::{NoObserver, RunSpec, train};
 
 mod learning;
+mod render_speed;
 
 /// Repeated measurements of one figure.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -214,7 +215,7 @@ pub fn run_bench(args: &BenchOptions) -> anyhow::Result<()> {
         "ppo-learning" => bench_ppo_learning(args),
         "sweep" => bench_sweep(args),
         "moc-overhead" => bench_moc_overhead(&args.env, args.steps.unwrap_or(20_000), args.pairs),
-        "render" => crate::render::bench::run(args.pairs),
+        "render" => render_speed::run(args.pairs),
         other => anyhow::bail!(
             "unknown benchmark `{other}` (available: ppo, ppo-learning, sweep, moc-overhead, \
              render)"

@@ -497,15 +497,24 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
 /// `moc report`: the report, and what else was asked for, each path on stderr; each claim's
 /// verdict on stdout (`CLAIM-ID: VERDICT`).
 fn report(args: ReportArgs) -> anyhow::Result<()> {
-    let out = crate::report::report(&crate::report::ReportRequest {
-        dir: args.dir,
-        merge: args.merge,
-        json: args.json,
-        claims: args.claims,
-        results: args.results,
-        episodes: args.episodes,
-        mixed_commits: args.mixed_commits,
-    })?;
+    let (episodes, dir) = (args.episodes, args.dir.clone());
+    // The animations of `--episodes N` (crate::render reads the report's runs, so the report
+    // takes them as an extra section instead of calling render).
+    let animations = move |merged: &crate::report::Merged, dirs: &[std::path::PathBuf]| {
+        crate::render::report_section(merged, dirs, &dir, episodes)
+    };
+    let extra: Option<crate::report::ExtraSection> = (episodes > 0).then_some(&animations);
+    let out = crate::report::report_with(
+        &crate::report::ReportRequest {
+            dir: args.dir,
+            merge: args.merge,
+            json: args.json,
+            claims: args.claims,
+            results: args.results,
+            mixed_commits: args.mixed_commits,
+        },
+        extra,
+    )?;
     eprintln!("moc: report: {}", out.report.display());
     if let Some(p) = &out.json {
         eprintln!("moc: report json: {}", p.display());

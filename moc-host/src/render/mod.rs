@@ -6,8 +6,6 @@
 //! come from [`moc_api::Environment::render`], which reads the state only: the episodes are
 //! the same bits as without rendering.
 
-pub mod bench;
-
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;

@@ -293,8 +293,6 @@ pub struct ReportRequest {
     pub claims: Option<PathBuf>,
     /// A results page to write (figures in the directory of its name without the extension).
     pub results: Option<PathBuf>,
-    /// Evaluation episodes to animate per method and task (0: none; `crate::render`).
-    pub episodes: usize,
     /// Let the results page hold runs of different builds (marked on the page); without it
     /// such runs are refused.
     pub mixed_commits: bool,
@@ -326,6 +324,19 @@ pub fn write_report(dir: &Path, merge: &[PathBuf]) -> anyhow::Result<()> {
 /// `moc report`: reads every input first (a bad claims file or run directory writes nothing),
 /// then writes the report, `report.json` and the results page as asked.
 pub fn report(req: &ReportRequest) -> anyhow::Result<ReportOutput> {
+    report_with(req, None)
+}
+
+/// A section a command above the report appends to `report.md` (`moc report --episodes`:
+/// `crate::render`'s animations, which read the report's runs), from the merged runs and
+/// their directories.
+pub type ExtraSection<'a> = &'a dyn Fn(&Merged, &[PathBuf]) -> anyhow::Result<String>;
+
+/// [`report`], with `extra` appended to `report.md` after the report's own sections.
+pub fn report_with(
+    req: &ReportRequest,
+    extra: Option<ExtraSection>,
+) -> anyhow::Result<ReportOutput> {
     anyhow::ensure!(
         req.claims.is_none() || req.results.is_some(),
         "--claims needs --results PAGE: the page the verdicts are written to"
@@ -346,13 +357,8 @@ pub fn report(req: &ReportRequest) -> anyhow::Result<ReportOutput> {
     let settings = Settings::default();
     let analysis = analysis::analyse(&merged, &settings);
     let mut md = render(&merged, &analysis, &req.dir)?;
-    if req.episodes > 0 {
-        md.push_str(&crate::render::report_section(
-            &merged,
-            &dirs,
-            &req.dir,
-            req.episodes,
-        )?);
+    if let Some(section) = extra {
+        md.push_str(&section(&merged, &dirs)?);
     }
     let report_path = req.dir.join("report.md");
     crate::runner::store::write_atomic(&report_path, md.as_bytes())?;

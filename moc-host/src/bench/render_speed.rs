@@ -9,7 +9,7 @@ use moc_api::{EnvConfig, RenderOptions, TaskSpec};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::bench::{Samples, load_average, show_load};
+use super::{Samples, load_average, show_load};
 
 /// Frames timed per repeat and case.
 const FRAMES: usize = 60;
