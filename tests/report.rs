@@ -531,6 +531,24 @@ fn point_maze_shows_its_identical_columns_once_and_its_curves_from_zero() {
             );
         }
     }
+    // ... and the state-visitation heat maps of every method, and the planned subgoals of the
+    // teacher that plans them.
+    assert_eq!(
+        results.matches("### State visitation").count(),
+        2,
+        "{results}"
+    );
+    for t in 0..2 {
+        for m in ["ppo", "random"] {
+            let f = format!("point-maze-{t}-{m}-visits.png");
+            assert!(tmp.path().join("page").join(&f).exists(), "{f}");
+            assert!(results.contains(&format!("(page/{f})")), "{f} linked");
+        }
+    }
+    assert!(
+        results.contains("(page/point-maze-1-random-subgoals.png)"),
+        "{results}"
+    );
     compare_with_rliable(&out.join("report.json"));
 }
 

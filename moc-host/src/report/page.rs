@@ -142,8 +142,8 @@ fn task_section(
 }
 
 /// A task's state-visitation heat maps and generated subgoals, per method (envs with a
-/// layout only).
-fn visit_sections(md: &mut String, figures: &mut Figures, merged: &Merged, task: &str) {
+/// layout only: the maze's agent, TriFinger's fingertips and block). Both pages draw them.
+pub(super) fn visit_sections(md: &mut String, figures: &mut Figures, merged: &Merged, task: &str) {
     let layout = merged
         .runs
         .values()

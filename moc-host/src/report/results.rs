@@ -582,6 +582,7 @@ fn summary_sections(input: &ResultsInput, figures: &mut Figures) -> String {
             figures,
             &stem,
         ));
+        super::page::visit_sections(&mut md, figures, input.merged, &t.task);
     }
     md
 }
