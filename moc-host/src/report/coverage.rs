@@ -34,6 +34,14 @@ impl MapOver {
         .filter(|v| v.len() >= 2)
     }
 
+    /// One of them, as the map's axes name it.
+    fn singular(self) -> &'static str {
+        match self {
+            MapOver::Goals => "goal",
+            MapOver::Starts => "start",
+        }
+    }
+
     fn noun(self) -> &'static str {
         match self {
             MapOver::Goals => "goals",
@@ -106,7 +114,13 @@ pub fn section(merged: &Merged, task: &str, figures: &mut Figures, stem: &str) -
             over.noun(),
             solved as f64 / points.len() as f64
         );
-        let drawn = plots::coverage(figures.out(&name), &title, layout.as_ref(), &points);
+        let drawn = plots::coverage(
+            figures.out(&name),
+            &title,
+            over.singular(),
+            layout.as_ref(),
+            &points,
+        );
         figures.link(&mut md, &name, &format!("coverage of {m}"), drawn);
     }
     if md.is_empty() {

@@ -576,22 +576,24 @@ fn draw_subgoals<DB: DrawingBackend>(
     Ok(())
 }
 
-/// A goal of an evaluation episode (its first two coordinates) and whether it was solved.
+/// A mapped point of an evaluation episode (its goal's or start's first two coordinates) and whether it was solved.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CoveragePoint {
-    /// First goal coordinate.
+    /// First coordinate.
     pub x: f64,
-    /// Second goal coordinate.
+    /// Second coordinate.
     pub y: f64,
     /// Solved at the episode's last step.
     pub success: bool,
 }
 
-/// A coverage map: evaluated goals, green discs where solved and red crosses where not, over
-/// the env's layout (or the goals' bounding box, padded, when the env has none).
+/// A coverage map: evaluated goals (or starts: `axis` names them on the axes), green discs
+/// where solved and red crosses where not, over the env's layout (or the points' bounding
+/// box, padded, when the env has none).
 pub fn coverage(
     out: PlotOut,
     title: &str,
+    axis: &str,
     layout: Option<&Layout>,
     points: &[CoveragePoint],
 ) -> PlotResult {
@@ -609,13 +611,14 @@ pub fn coverage(
     save!(
         out,
         (640, 600),
-        draw_coverage(title, layout, xr.clone(), yr.clone(), points)
+        draw_coverage(title, axis, layout, xr.clone(), yr.clone(), points)
     )
 }
 
 fn draw_coverage<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     title: &str,
+    axis: &str,
     layout: Option<&Layout>,
     xr: std::ops::Range<f64>,
     yr: std::ops::Range<f64>,
@@ -631,8 +634,8 @@ fn draw_coverage<DB: DrawingBackend>(
     e(chart
         .configure_mesh()
         .disable_mesh()
-        .x_desc("goal coordinate 1")
-        .y_desc("goal coordinate 2")
+        .x_desc(format!("{axis} coordinate 1"))
+        .y_desc(format!("{axis} coordinate 2"))
         .draw())?;
     let solved = RGBColor(44, 160, 44);
     let failed = RGBColor(214, 39, 40);
@@ -809,6 +812,37 @@ mod tests {
         let lines = wrap("aaa bbb ccc ddd", 7);
         assert_eq!(lines, ["aaa bbb", "ccc ddd"]);
         assert!(wrap("", 10).is_empty());
+    }
+
+    #[test]
+    fn coverage_axes_name_what_is_mapped() {
+        let dir = tempfile::tempdir().unwrap();
+        let points = [
+            CoveragePoint {
+                x: 0.0,
+                y: 1.0,
+                success: true,
+            },
+            CoveragePoint {
+                x: 2.0,
+                y: -1.0,
+                success: false,
+            },
+        ];
+        for axis in ["goal", "start"] {
+            let out = PlotOut {
+                dir: dir.path(),
+                name: axis,
+                svg: true,
+            };
+            coverage(out, "t", axis, None, &points).unwrap();
+            let svg = std::fs::read_to_string(dir.path().join(format!("{axis}.svg"))).unwrap();
+            assert!(
+                svg.contains(&format!("{axis} coordinate 1")),
+                "{axis}: {svg}"
+            );
+            assert!(svg.contains(&format!("{axis} coordinate 2")), "{axis}");
+        }
     }
 
     #[test]
