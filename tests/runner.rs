@@ -369,6 +369,31 @@ fn the_all_tasks_tables_aggregate_the_tasks_that_ran_the_same_methods() {
 }
 
 #[test]
+fn tasks_that_share_no_method_set_are_not_aggregated() {
+    setup();
+    let dir = tempfile::tempdir().unwrap();
+    let tasks = "tasks = [\"testkit/fake-env\", { type = \"testkit/fake-env\", label = \"wide\", success_radius = 0.3 }]";
+    let text = manifest_text(2000, 1000).replace("tasks = [\"testkit/fake-env\"]", tasks);
+    let text = format!("{text}\n[task_settings.wide]\nmethods = [\"plain\"]\n");
+    let mpath = write(dir.path(), "m.toml", &text);
+    let out = dir.path().join("out");
+    let summary = sweep(&mpath, &out, opts()).unwrap();
+    assert_eq!((summary.done, summary.failed.len()), (8, 0));
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("No two tasks ran the same methods, so nothing is aggregated"),
+        "{report}"
+    );
+    assert!(
+        !report.contains("(those that ran the same methods)"),
+        "{report}"
+    );
+    assert!(!report.contains("x 0 tasks"), "{report}");
+    // Each task keeps its own tables.
+    assert!(report.contains("## Task `wide`"), "{report}");
+}
+
+#[test]
 fn env_threads_reach_every_run_and_are_checked_against_n_envs() {
     setup();
     let plain = manifest::parse("m.toml", &manifest_text(4000, 1000), Path::new(".")).unwrap();

@@ -275,11 +275,16 @@ pub fn analyse(merged: &Merged, settings: &Settings) -> Analysis {
         .filter(|r| tasks.contains(&r.plan.task))
         .filter_map(|r| r.finals())
         .collect();
-    let aggregate = metric_groups(&all_finals)
-        .into_iter()
-        .filter(|g| g.lead().range().is_some() || tasks.len() == 1)
-        .map(|g| aggregate_group(merged, g, settings, &tasks))
-        .collect();
+    // No tasks to aggregate: no groups (metric_groups of no runs would give vacuous ones).
+    let aggregate = if tasks.is_empty() {
+        vec![]
+    } else {
+        metric_groups(&all_finals)
+            .into_iter()
+            .filter(|g| g.lead().range().is_some() || tasks.len() == 1)
+            .map(|g| aggregate_group(merged, g, settings, &tasks))
+            .collect()
+    };
     Analysis {
         reference: sweep.reference.clone(),
         tasks: sweep.tasks.clone(),

@@ -122,6 +122,14 @@ fn group_table(table: &GroupTable, reference: Option<&str>) -> String {
 /// The tables over all tasks (one per aggregated metric group).
 pub fn aggregate_tables(a: &Analysis, heading: &str) -> String {
     let mut md = String::new();
+    if a.aggregate.is_empty() && a.tasks.len() > 1 {
+        let _ = writeln!(
+            md,
+            "No two tasks ran the same methods, so nothing is aggregated over tasks: each \
+             task's section below has its own tables.\n"
+        );
+        return md;
+    }
     for g in &a.aggregate {
         let over = match tasks_named(a, g) {
             None => "All tasks".to_string(),
