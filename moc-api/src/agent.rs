@@ -266,6 +266,11 @@ pub struct InnerGradient {
     pub rewards: Vec<f32>,
     /// `dJ_inner/dc_t`, `[n * context_dim]`, per row of the rollout.
     pub contexts: Vec<f32>,
+    /// The per-row terms `l_t` of `J_inner` (empty if the agent does not split its loss):
+    /// `J_inner = sum_t l_t + (terms of no row, e.g. PPO's entropy bonus)`, batch statistics
+    /// (e.g. the advantages' normalisation) held as constants. The weighted inner loss of
+    /// [`Agent::weighted_inner_gradient`] is `sum_t w_t l_t + (the same other terms)`.
+    pub row_terms: Vec<f32>,
 }
 
 /// Which gradients [`Agent::inner_gradient`] computes; one not asked for comes back empty
@@ -293,6 +298,11 @@ impl InnerParts {
     pub const CURRICULUM: Self = Self {
         parameters: false,
         curriculum: true,
+    };
+    /// No gradient: the loss and its row terms ([`InnerGradient::row_terms`]), a forward pass.
+    pub const ROW_TERMS: Self = Self {
+        parameters: false,
+        curriculum: false,
     };
 }
 
@@ -455,6 +465,22 @@ pub trait Agent: Send {
     ) -> Result<InnerGradient> {
         let _ = (phi, rollout, parts);
         Err(unrolled_unsupported(self.name(), "inner_gradient"))
+    }
+
+    /// [`Agent::inner_gradient`] of the row-weighted inner loss
+    /// `J_inner(phi; w) = sum_t w_t l_t + (terms of no row)` ([`InnerGradient::row_terms`]),
+    /// `row_weights` one per rollout row (all ones: [`Agent::inner_gradient`]). MOC's
+    /// score-function term measures each episode's influence on the outer objective as the
+    /// derivative in its rows' weights; this is its finite-difference reference.
+    fn weighted_inner_gradient(
+        &self,
+        phi: &[f32],
+        rollout: &Rollout,
+        parts: InnerParts,
+        row_weights: &[f32],
+    ) -> Result<InnerGradient> {
+        let _ = (phi, rollout, parts, row_weights);
+        Err(unrolled_unsupported(self.name(), "weighted_inner_gradient"))
     }
 
     /// The critic with parameters `phi` instead of the agent's own (the critic of the

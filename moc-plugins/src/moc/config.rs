@@ -56,6 +56,11 @@ pub struct MocConfig {
     /// evaluation context, no curriculum and no shaping (rows tagged 0): the target-task
     /// transitions of the `target-return` objective (which needs at least one). Default 0.
     pub target_copies: usize,
+    /// Add the score-function (REINFORCE) term of the generated goals and initial states
+    /// (score.rs, docs/moc.md): what their draws do in the env, each episode scored by its
+    /// influence on `J_outer` through the virtual update, less a per-copy baseline. Needs
+    /// `exploration_noise > 0` and `outer = "unrolled"`. Default false.
+    pub score_function: bool,
     /// GAE lambda for the advantages handed to PPO-style objectives.
     pub gae_lambda: f32,
     /// How the potential becomes a shaping term (`form = "potential"` or `"paper"`).
@@ -110,6 +115,7 @@ impl Default for MocConfig {
             outer: OuterStep::FirstOrder,
             virtual_step_size: None,
             target_copies: 0,
+            score_function: false,
             gae_lambda: 0.95,
             shaping: ShapingConfig::default(),
             exploration_noise: 0.2,

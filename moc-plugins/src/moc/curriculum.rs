@@ -23,7 +23,7 @@ use moc_api::{
     BoxSpace, Curriculum, CurriculumInit, EnvSpec, EpisodeOutcome, EpisodePlan, MocError,
     ObjectiveConfig, OuterObjective, OuterRows, Result, TaskSpec, TaskTarget,
 };
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -34,6 +34,7 @@ use super::hyper::{Generator, HyperSizes};
 use super::layout::{Layout, Part};
 use super::memory::initial_memory;
 use super::params::{Params, new_adam};
+use super::score::{self, Draw};
 use super::shaping::Shaping;
 use crate::numeric::Adam;
 
@@ -52,6 +53,10 @@ pub(super) struct Copy {
     pub running_potential: Vec<f32>,
     /// Tasks of this copy the env rejected in a row (they widen the exploration noise).
     pub rejections: u32,
+    /// The score-function term's baseline `b` of this copy (score.rs; empty before its first
+    /// outer step with the term).
+    #[serde(with = "f32_bits")]
+    pub baseline: Vec<f32>,
 }
 
 /// A generation of the current outer episode, kept for the outer step.
@@ -62,6 +67,9 @@ pub(super) struct Record {
     /// The context it gave (before noise), to recover each episode's constant noise.
     #[serde(with = "f32_bits")]
     pub context: Vec<f32>,
+    /// Every accepted episode's draw, in the order the episodes began (`score_function`;
+    /// empty without it).
+    pub draws: Vec<Draw>,
 }
 
 /// The `moc` curriculum.
@@ -115,6 +123,7 @@ impl MocCurriculum {
                 .build()
                 .map_err(|e| e.context("moc.objective"))?;
         check_target_rows(&config, objective.rows(), init.n_envs)?;
+        check_score_function(&config, &layout)?;
         let shaping = layout.potential.map(|k| match layout.slots[k].part {
             Part::Potential { map, mu } => Shaping {
                 form: config.shaping.form,
@@ -165,6 +174,7 @@ impl MocCurriculum {
                 last: None,
                 running_potential: vec![],
                 rejections: 0,
+                baseline: vec![],
             })
             .collect();
         let mut me = Self {
@@ -255,6 +265,7 @@ impl MocCurriculum {
             Record {
                 input,
                 context: curricula.context.clone(),
+                draws: vec![],
             },
         );
         let copy = &mut self.copies[e];
@@ -266,24 +277,26 @@ impl MocCurriculum {
 
     /// `point` moved by Gaussian noise of std
     /// `exploration_noise + rejection_noise * (rejections in a row)` in `[-1, 1]` box
-    /// coordinates. At std 0 the point is returned as is and nothing is drawn.
-    fn explore(&mut self, e: usize, point: &[f32], space: &BoxSpace) -> Vec<f32> {
+    /// coordinates, and the draw's `d log p / d point` (score.rs; in the point's own
+    /// coordinates). At std 0 the point is returned as is, nothing is drawn, the score is 0.
+    fn explore(&mut self, e: usize, point: &[f32], space: &BoxSpace) -> (Vec<f32>, Vec<f32>) {
         let streak = self.copies[e].rejections as f32;
         let sigma = self.config.exploration_noise + self.config.rejection_noise * streak;
         if sigma == 0.0 {
-            return point.to_vec();
+            return (point.to_vec(), vec![0.0; point.len()]);
         }
-        let u: Vec<f32> = space
+        let (u, d_mu): (Vec<f32>, Vec<f32>) = space
             .to_unit(point)
             .iter()
-            .map(|u| {
-                // Box-Muller from the curriculum's own RNG.
-                let (a, b): (f32, f32) = (self.rng.random(), self.rng.random());
-                let z = (-2.0 * (1.0 - a).ln()).sqrt() * (std::f32::consts::TAU * b).cos();
-                (u + sigma * z).clamp(-1.0, 1.0)
-            })
+            .map(|&mu| score::draw(&mut self.rng, mu, sigma))
+            .unzip();
+        // u = 2 (x - low) / (high - low) - 1: d/dx = d/du * 2 / (high - low).
+        let d_point = d_mu
+            .iter()
+            .zip(space.low.iter().zip(&space.high))
+            .map(|(d, (l, h))| if h > l { d * 2.0 / (h - l) } else { 0.0 })
             .collect();
-        space.clip(&space.from_unit(&u))
+        (space.clip(&space.from_unit(&u)), d_point)
     }
 
     /// `phi(s)` of copy `e`'s running potential, plain floats (`h_buf`: scratch of the
@@ -350,11 +363,13 @@ impl Curriculum for MocCurriculum {
         }
         let curricula = self.copies[e].current.clone().expect("generated above");
         let mut context = curricula.context.clone();
+        let mut d_log_p = vec![0.0; context.len()];
         let mut part = |me: &mut Self, k: Option<usize>, space: &Option<BoxSpace>| {
             let (k, space) = (k?, space.as_ref()?);
             let r = me.layout.slots[k].range.clone();
-            let point = me.explore(e, &curricula.context[r.clone()], space);
-            context[r].copy_from_slice(&point);
+            let (point, score) = me.explore(e, &curricula.context[r.clone()], space);
+            context[r.clone()].copy_from_slice(&point);
+            d_log_p[r].copy_from_slice(&score);
             Some(point)
         };
         let goal = match part(self, self.layout.goal, &self.env.goal.clone()) {
@@ -380,6 +395,10 @@ impl Curriculum for MocCurriculum {
                 (None, false) => target.initial_state.clone(),
             },
         };
+        if self.config.score_function {
+            let record = self.records.get_mut(&curricula.tag).expect("recorded");
+            record.draws.push(Draw { score: d_log_p });
+        }
         let copy = &mut self.copies[e];
         copy.running_potential = curricula.potential.clone();
         self.phi_cache[e] = None;
@@ -461,9 +480,13 @@ impl Curriculum for MocCurriculum {
         Ok(shaping.term(phi_s, phi_next, terminated))
     }
 
-    fn task_rejected(&mut self, env_index: usize, _plan: &EpisodePlan, _reason: &MocError) {
+    fn task_rejected(&mut self, env_index: usize, plan: &EpisodePlan, _reason: &MocError) {
         if let Some(copy) = self.copies.get_mut(env_index) {
             copy.rejections += 1;
+        }
+        // A rejected plan runs no episode: its draw is not one of the generation's episodes.
+        if let Some(record) = self.records.get_mut(&plan.tag) {
+            record.draws.pop();
         }
     }
 
@@ -541,6 +564,24 @@ fn check_target_rows(config: &MocConfig, rows: OuterRows, n_envs: usize) -> Resu
     Ok(())
 }
 
+/// `score_function` needs a drawn point to score and `J_k` from the virtual update.
+fn check_score_function(config: &MocConfig, layout: &Layout) -> Result<()> {
+    if !config.score_function {
+        return Ok(());
+    }
+    let why = if config.exploration_noise <= 0.0 {
+        "scores the exploration noise's draws, so it needs exploration_noise > 0 (got 0)"
+    } else if config.outer != OuterStep::Unrolled {
+        "takes each episode's J_k from the virtual agent update, so it needs outer = \"unrolled\" \
+         (got \"first-order\")"
+    } else if layout.goal.is_none() && layout.initial_state.is_none() {
+        "scores generated goals and initial states: add a subgoal or initial-state module"
+    } else {
+        return Ok(());
+    };
+    Err(MocError::invalid(format!("moc.score_function: {why}")))
+}
+
 /// Inspection (tests, reports): what the curricula of each copy are.
 impl MocCurriculum {
     fn latest(&self, e: usize) -> Option<&Curricula> {
@@ -566,6 +607,15 @@ impl MocCurriculum {
     /// The context copy `e`'s latest curricula generated (before exploration noise).
     pub fn current_context(&self, e: usize) -> Option<Vec<f32>> {
         Some(self.latest(e)?.context.clone())
+    }
+
+    /// `d log p / dc` of every episode copy `e` began under its current generation
+    /// (`score_function`; empty without it or without a current generation), in order.
+    pub fn episode_scores(&self, e: usize) -> Vec<Vec<f32>> {
+        self.current_generation(e)
+            .and_then(|tag| self.records.get(&tag))
+            .map(|r| r.draws.iter().map(|d| d.score.clone()).collect())
+            .unwrap_or_default()
     }
 
     /// The id of copy `e`'s generation in the current outer episode, if it has one.

@@ -19,7 +19,8 @@
 //! Files, each readable top to bottom: `config.rs` (fields and checks), `layout.rs` (modules,
 //! their parts, the combination checks, where each output sits in `I` and `c`), `hyper.rs`
 //! (the generator), `generation.rs` (one generation), `memory.rs`, `shaping.rs`, `outer.rs`
-//! (the outer step), `unrolled.rs` (the outer step through a virtual agent update),
+//! (the outer step), `unrolled.rs` (the outer step through a virtual agent update), `score.rs` (the
+//! score-function term of generated starts and goals),
 //! `curriculum.rs` (the trainer's calls), `params.rs` (parameters and
 //! Adam), `state.rs` (checkpoints and pre-training files), `exact.rs` (exact float storage).
 //!
@@ -37,6 +38,7 @@ mod layout;
 pub mod memory;
 mod outer;
 mod params;
+pub mod score;
 mod shaping;
 mod state;
 mod unrolled;

@@ -566,8 +566,11 @@ impl MocCurriculum {
         seed: u64,
     ) -> Result<f32> {
         self.check_rollout(rollout)?;
-        let (value, grads) = match self.config.outer {
-            OuterStep::FirstOrder => self.loss_and_gradients(agent, rollout, indices, seed)?,
+        let (value, grads, copy_means) = match self.config.outer {
+            OuterStep::FirstOrder => {
+                let (value, grads) = self.loss_and_gradients(agent, rollout, indices, seed)?;
+                (value, grads, vec![])
+            }
             OuterStep::Unrolled => {
                 self.unrolled_loss_and_gradients(agent, rollout, indices, seed)?
             }
@@ -575,6 +578,7 @@ impl MocCurriculum {
         if !value.is_finite() {
             return Err(MocError::Numeric(format!("moc outer loss is {value}")));
         }
+        self.update_baselines(&copy_means);
         self.adam
             .step(self.config.outer_lr as f32, &mut self.params.values, &grads);
         Ok(value)

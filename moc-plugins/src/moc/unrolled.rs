@@ -15,22 +15,39 @@
 //! dJ/dtheta_h = (dx/dtheta_h)^T dJ/dx                              (outer.rs's chain: the
 //!               generation's autodiff to theta_b, the hand-written Hyper-RNN backward)
 //! ```
-//! `dJ_inner/dx` is the agent's ([`Agent::inner_gradient`]: for `F` the adjoint of GAE); what
-//! starts and goals do in the env is not differentiated (a score-function estimator is not
-//! implemented). `P` and `eta` are constants of `theta_h`.
+//! `dJ_inner/dx` is the agent's ([`Agent::inner_gradient`]: for `F` the adjoint of GAE). `P`
+//! and `eta` are constants of `theta_h`.
+//!
+//! What starts and goals do in the env (`score_function = true`, score.rs): episode k's
+//! `J_k` is its data's influence on `J_outer` through the virtual update, the derivative in a
+//! weight `w_k` on its rows' terms of `J_inner = sum_i w_i l_i + ...` at `w = 1`:
+//! ```text
+//! J_k = dJ_outer(phi'(w))/dw_k = -eta (P dJ_outer/dphi') . dl_k/dphi = -eta v . dl_k/dphi
+//!     ~ -eta sum_{i in k} [l_i(phi + e v) - l_i(phi - e v)] / (2 e),  e = 0.001 / |v|
+//!                                                       (two forward passes of the agent)
+//! dJ/dc_gen += sum_k (J_k - b_copy) d log p(u_k)/dc                   (REINFORCE)
+//! ```
 //!
 //! An objective on target-task rows ([`OuterRows::TargetTasks`], `target-return`) is
 //! evaluated on the rows that ran the target task (tag 0: their stored contexts, the env
 //! reward, `F = 0`), constants of `theta_h`: it has no direct term, only the mixed one.
 
 use moc_api::backend::{Tensor, tensor1, tensor2, to_vec};
-use moc_api::{Agent, Critic, InnerParts, MocError, OuterBatch, OuterRows, Result, Rollout};
+use moc_api::{
+    Agent, Critic, InnerGradient, InnerParts, MocError, OuterBatch, OuterRows, Result, Rollout,
+};
 
 use super::curriculum::MocCurriculum;
 use super::generation::ThetaSource;
+use super::score;
 
 /// DARTS's `r` of the finite-difference step `e = r / |v|`.
 const MIXED_TERM_STEP: f32 = 0.01;
+
+/// `r` of the step `e = r / |v|` of the episodes' influences `J_i`: the row terms are
+/// piecewise smooth (PPO's clip), and at DARTS's 0.01 rows crossing a kink made `J_k` of a
+/// test episode 3.6% off the weight's finite difference; at 0.001, 0.3%.
+const INFLUENCE_STEP: f32 = 0.001;
 
 /// The virtual update of the agent on one rollout.
 struct VirtualStep {
@@ -42,6 +59,43 @@ struct VirtualStep {
     preconditioner: Vec<f32>,
     /// `eta`.
     step_size: f32,
+}
+
+/// The mixed term's points `phi +- e v` ([`MocCurriculum::mixed_points`]).
+struct MixedPoints {
+    plus: InnerGradient,
+    minus: InnerGradient,
+    /// `-eta / (2 e)`.
+    scale: f32,
+}
+
+impl MixedPoints {
+    /// `J_i = -eta [l_i(phi + e v) - l_i(phi - e v)] / (2 e)` per rollout row.
+    fn row_influence(&self, agent: &dyn Agent) -> Result<Vec<f32>> {
+        let (p, m) = (&self.plus.row_terms, &self.minus.row_terms);
+        if p.is_empty() || p.len() != m.len() {
+            return Err(MocError::invalid(format!(
+                "moc.score_function: agent {} gives no row terms of its inner loss \
+                 (InnerGradient::row_terms)",
+                agent.name()
+            )));
+        }
+        Ok(p.iter()
+            .zip(m)
+            .map(|(a, b)| (self.scale as f64 * (*a as f64 - *b as f64)) as f32)
+            .collect())
+    }
+}
+
+/// `(copy, mean J_k of its episodes)` of an outer step (the baselines' next input).
+pub(super) type CopyMeans = Vec<(usize, f32)>;
+
+/// The score-function term's rows ([`MocCurriculum::score_term`]).
+#[derive(Default)]
+struct ScoreTerm {
+    rows: Vec<usize>,
+    d_context: Vec<f32>,
+    copy_means: CopyMeans,
 }
 
 /// `J_outer` at `phi'` with its gradients in the batch's curriculum outputs, per index of
@@ -64,14 +118,22 @@ struct AtUpdated {
 }
 
 impl MocCurriculum {
-    /// `phi' = phi - eta P dJ_inner/dphi` on `rollout`.
-    fn virtual_step(&self, agent: &dyn Agent, rollout: &Rollout) -> Result<VirtualStep> {
+    /// `phi' = phi - eta P dJ_inner/dphi` on `rollout` (its rows' terms weighted by
+    /// `row_weights`, default 1).
+    fn virtual_step(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        row_weights: Option<&[f32]>,
+    ) -> Result<VirtualStep> {
         let phi = agent.parameters()?;
         let pre = agent.preconditioner(rollout.len())?;
         let step_size = self.config.virtual_step_size.unwrap_or(pre.step_size);
-        let g = agent
-            .inner_gradient(&phi, rollout, InnerParts::PARAMETERS)?
-            .parameters;
+        let g = match row_weights {
+            None => agent.inner_gradient(&phi, rollout, InnerParts::PARAMETERS)?,
+            Some(w) => agent.weighted_inner_gradient(&phi, rollout, InnerParts::PARAMETERS, w)?,
+        }
+        .parameters;
         if pre.diagonal.len() != phi.len() || g.len() != phi.len() {
             return Err(MocError::invalid(format!(
                 "moc (unrolled): agent {} gave {} parameters, a preconditioner of {} and a \
@@ -310,38 +372,62 @@ impl MocCurriculum {
         }
     }
 
-    /// `J_outer(phi')` on `indices` and `dJ/dtheta_h` through the virtual step (module docs).
-    /// `rollout` must carry the current curricula (as it does in `after_learn`).
+    /// Two points `phi +- e v` of `parts` (`v = P dJ_outer/dphi'`, `e = r / |v|`) with the
+    /// factor `-eta / (2 e)` of their difference; `None` when `v` is 0 (the mixed term and
+    /// every `J_k` are then 0) or not finite.
+    fn mixed_points(
+        &self,
+        agent: &dyn Agent,
+        step: &VirtualStep,
+        d_phi: &[f32],
+        rollout: &Rollout,
+        (r, parts): (f32, InnerParts),
+    ) -> Result<Option<MixedPoints>> {
+        let v: Vec<f32> = d_phi
+            .iter()
+            .zip(&step.preconditioner)
+            .map(|(d, p)| d * p)
+            .collect();
+        let norm = v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt() as f32;
+        if !(norm > 0.0 && norm.is_finite()) {
+            return Ok(None);
+        }
+        let e = r / norm;
+        let shifted = |sign: f32| -> Vec<f32> {
+            step.phi
+                .iter()
+                .zip(&v)
+                .map(|(p, v)| p + sign * e * v)
+                .collect()
+        };
+        let plus = agent.inner_gradient(&shifted(1.0), rollout, parts)?;
+        let minus = agent.inner_gradient(&shifted(-1.0), rollout, parts)?;
+        Ok(Some(MixedPoints {
+            plus,
+            minus,
+            scale: -step.step_size / (2.0 * e),
+        }))
+    }
+
+    /// `J_outer(phi')` on `indices` and `dJ/dtheta_h` through the virtual step (module docs),
+    /// with the score-function term when configured; also each scored copy's mean `J_k`
+    /// (its baseline's next input). `rollout` must carry the current curricula (as it does
+    /// in `after_learn`).
     pub(super) fn unrolled_loss_and_gradients(
         &self,
         agent: &dyn Agent,
         rollout: &Rollout,
         indices: &[usize],
         seed: u64,
-    ) -> Result<(f32, Vec<Vec<f32>>)> {
-        let step = self.virtual_step(agent, rollout)?;
+    ) -> Result<(f32, Vec<Vec<f32>>, CopyMeans)> {
+        let step = self.virtual_step(agent, rollout, None)?;
         let at = self.at_updated(agent, &step.updated, rollout, indices, seed)?;
-        let v: Vec<f32> = at
-            .d_phi
-            .iter()
-            .zip(&step.preconditioner)
-            .map(|(d, p)| d * p)
-            .collect();
-        let norm = v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt() as f32;
         let (mut rows, mut d_context, mut d_shaping) = (at.rows, at.d_context, at.d_shaping);
-        if norm > 0.0 && norm.is_finite() {
-            let e = MIXED_TERM_STEP / norm;
-            let shifted = |sign: f32| -> Vec<f32> {
-                step.phi
-                    .iter()
-                    .zip(&v)
-                    .map(|(p, v)| p + sign * e * v)
-                    .collect()
-            };
-            let plus = agent.inner_gradient(&shifted(1.0), rollout, InnerParts::CURRICULUM)?;
-            let minus = agent.inner_gradient(&shifted(-1.0), rollout, InnerParts::CURRICULUM)?;
-            let scale = -step.step_size / (2.0 * e);
+        let mut copy_means = vec![];
+        let mixed = (MIXED_TERM_STEP, InnerParts::CURRICULUM);
+        if let Some(m) = self.mixed_points(agent, &step, &at.d_phi, rollout, mixed)? {
             let cd = rollout.context_dim;
+            let (plus, minus, scale) = (&m.plus, &m.minus, m.scale);
             for i in self.eligible_transitions(rollout)? {
                 rows.push(i);
                 d_shaping.push(scale * (plus.rewards[i] - minus.rewards[i]));
@@ -349,19 +435,116 @@ impl MocCurriculum {
                     (i * cd..(i + 1) * cd).map(|k| scale * (plus.contexts[k] - minus.contexts[k])),
                 );
             }
+            if self.config.score_function {
+                let influence = (INFLUENCE_STEP, InnerParts::ROW_TERMS);
+                let points = self.mixed_points(agent, &step, &at.d_phi, rollout, influence)?;
+                let influence = points.expect("v != 0 above").row_influence(agent)?;
+                let term = self.score_term(rollout, &influence)?;
+                rows.extend(term.rows);
+                d_shaping.extend(std::iter::repeat_n(0.0, term.copy_means.len()));
+                d_context.extend(term.d_context);
+                copy_means = term.copy_means;
+            }
         }
         if rows.is_empty() {
-            return Ok((
-                at.value,
-                self.params
-                    .values
-                    .iter()
-                    .map(|p| vec![0.0; p.len()])
-                    .collect(),
-            ));
+            let zeros = self.params.values.iter().map(|p| vec![0.0; p.len()]);
+            return Ok((at.value, zeros.collect(), copy_means));
         }
         let grads = self.chain_to_theta_h(rollout, &rows, &d_context, &d_shaping)?;
-        Ok((at.value, grads))
+        Ok((at.value, grads, copy_means))
+    }
+
+    /// The score-function term of this outer episode's generations from each row's
+    /// influence `J_i` (score.rs): per generation one row (its first) carrying
+    /// `sum_k (J_k - b) d log p(u_k)/dc`, `J_k` the sum over episode k's rows, `b` the copy's
+    /// baseline (0 before its first outer step); and each copy's mean `J_k`.
+    fn score_term(&self, rollout: &Rollout, influence: &[f32]) -> Result<ScoreTerm> {
+        let n_envs = rollout.n_envs;
+        let mut term = ScoreTerm::default();
+        for (tag, record) in &self.records {
+            let Some(first) = rollout.tags.iter().position(|t| t == tag) else {
+                continue;
+            };
+            // A generation belongs to one copy: the column of its rows.
+            let e = first % n_envs;
+            let (mut returns, mut open) = (vec![], false);
+            for i in (e..rollout.len()).step_by(n_envs) {
+                if rollout.tags[i] != *tag {
+                    continue;
+                }
+                if !open {
+                    returns.push(0.0f64);
+                }
+                *returns.last_mut().expect("opened") += influence[i] as f64;
+                // The next row of the column begins a new episode after an end.
+                open = !(rollout.terminated[i] || rollout.truncated[i]);
+            }
+            if returns.len() > record.draws.len() {
+                return Err(MocError::invalid(format!(
+                    "moc.score_function: generation {tag} ran {} episodes but recorded {} draws",
+                    returns.len(),
+                    record.draws.len()
+                )));
+            }
+            let returns: Vec<f32> = returns.into_iter().map(|j| j as f32).collect();
+            let scores: Vec<&[f32]> = record.draws.iter().map(|d| &d.score[..]).collect();
+            let baseline = self.copies[e].baseline.first().copied().unwrap_or(0.0);
+            let d = score::reinforce(&returns, &scores[..returns.len()], baseline);
+            term.rows.push(first);
+            term.d_context.extend(d);
+            let mean = returns.iter().sum::<f32>() / returns.len() as f32;
+            term.copy_means.push((e, mean));
+        }
+        Ok(term)
+    }
+
+    /// Each rollout row's influence `J_i = dJ_outer(phi'(w))/dw_i` at `w = 1` on `indices`
+    /// (module docs; zeros when `v = 0`): summed over an episode's rows it is the `J_k` of
+    /// the score-function term.
+    pub fn row_influences(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<Vec<f32>> {
+        self.check_rollout(rollout)?;
+        let step = self.virtual_step(agent, rollout, None)?;
+        let at = self.at_updated(agent, &step.updated, rollout, indices, seed)?;
+        let influence = (INFLUENCE_STEP, InnerParts::ROW_TERMS);
+        match self.mixed_points(agent, &step, &at.d_phi, rollout, influence)? {
+            Some(m) => m.row_influence(agent),
+            None => Ok(vec![0.0; rollout.len()]),
+        }
+    }
+
+    /// `J_outer(phi'(w))` on `indices` with the virtual step on the row-weighted inner loss
+    /// (`row_weights` one per rollout row; [`moc_api::Agent::weighted_inner_gradient`]), the
+    /// curricula as `rollout` carries them: the finite-difference reference of
+    /// [`MocCurriculum::row_influences`].
+    pub fn unrolled_outer_loss_with_row_weights(
+        &self,
+        agent: &dyn Agent,
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+        row_weights: &[f32],
+    ) -> Result<f32> {
+        self.check_rollout(rollout)?;
+        let step = self.virtual_step(agent, rollout, Some(row_weights))?;
+        self.loss_at(agent, &step.updated, rollout, indices, seed)
+    }
+
+    /// The copies' score-function baselines after an outer step gave their mean `J_k`:
+    /// `b <- b + BASELINE_RATE (mean - b)`, `b <- mean` at a copy's first.
+    pub(super) fn update_baselines(&mut self, copy_means: &[(usize, f32)]) {
+        for &(e, mean) in copy_means {
+            let b = &mut self.copies[e].baseline;
+            match b.first_mut() {
+                Some(b) => *b += score::BASELINE_RATE * (mean - *b),
+                None => b.push(mean),
+            }
+        }
     }
 
     /// `rollout` with this outer episode's rows' curricula recomputed from the current
@@ -408,8 +591,20 @@ impl MocCurriculum {
         // The virtual step learns from the recomputed rows; the outer batch recomputes its
         // curricula itself from the rows as they ran (their stored noise offsets).
         let recomputed = self.rollout_with_current_curricula(rollout)?;
-        let step = self.virtual_step(agent, &recomputed)?;
-        let critic = agent.critic_at(&step.updated)?;
+        let step = self.virtual_step(agent, &recomputed, None)?;
+        self.loss_at(agent, &step.updated, rollout, indices, seed)
+    }
+
+    /// `J_outer` of the agent at `updated` on `indices` (or the target-task rows).
+    fn loss_at(
+        &self,
+        agent: &dyn Agent,
+        updated: &[f32],
+        rollout: &Rollout,
+        indices: &[usize],
+        seed: u64,
+    ) -> Result<f32> {
+        let critic = agent.critic_at(updated)?;
         match self.objective.rows() {
             OuterRows::Curricula => Ok(self
                 .outer_at(critic.as_ref(), rollout, indices, seed)?

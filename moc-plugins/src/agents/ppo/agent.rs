@@ -99,6 +99,7 @@ impl MinibatchRows {
             old_log_probs: &self.old_log_probs,
             advantages: &self.advantages,
             returns: &self.returns,
+            weights: None,
         }
     }
 }
@@ -408,7 +409,17 @@ impl Agent for PpoAgent {
         rollout: &Rollout,
         parts: InnerParts,
     ) -> Result<InnerGradient> {
-        self.inner_gradient_at(phi, rollout, parts)
+        self.inner_gradient_at(phi, rollout, parts, None)
+    }
+
+    fn weighted_inner_gradient(
+        &self,
+        phi: &[f32],
+        rollout: &Rollout,
+        parts: InnerParts,
+        row_weights: &[f32],
+    ) -> Result<InnerGradient> {
+        self.inner_gradient_at(phi, rollout, parts, Some(row_weights))
     }
 
     fn critic_at(&self, phi: &[f32]) -> Result<Box<dyn Critic>> {

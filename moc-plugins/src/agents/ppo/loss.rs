@@ -112,6 +112,10 @@ pub struct Minibatch<'a> {
     pub advantages: &'a [f32],
     /// Value targets `R_i`.
     pub returns: &'a [f32],
+    /// Per-row weights `w_i` of the loss's row means (`None`: all 1): `L(w) = -1/B sum_i w_i
+    /// min(..) - c_ent H + c_vf / B sum_i w_i (v_i - R_i)^2 + c_q / B sum_i w_i (q_i - R_i)^2`
+    /// (MOC's per-episode influence; training never weights).
+    pub weights: Option<&'a [f32]>,
 }
 
 /// The loss's coefficients: `eps`, `c_ent`, `c_vf`, `c_q`.
@@ -209,7 +213,8 @@ fn policy_gradient(
         sums.approx_kl += ((ratio - 1.0) - log_ratio) as f64;
         sums.clipped_rows += ((ratio - 1.0).abs() > c.clip_range) as usize;
         let flat = clipped_term < unclipped_term && clipped != ratio;
-        let d_ratio = if flat { 0.0 } else { -adv / bf };
+        let w = mb.weights.map_or(1.0, |w| w[i]);
+        let d_ratio = if flat { 0.0 } else { -adv * w / bf };
         let d_log_pi = d_ratio * ratio;
         for j in 0..ad {
             let z = (mb.actions[i * ad + j] - mu[i * ad + j]) * inv_sigma[j];
@@ -220,13 +225,21 @@ fn policy_gradient(
     sums
 }
 
-/// `mean (y_i - R_i)^2` and its gradient `2 coef (y_i - R_i) / B` into `d_y`.
-fn squared_error(y: &[f32], returns: &[f32], coef: f32, d_y: &mut Vec<f32>) -> f64 {
+/// `mean (y_i - R_i)^2` and its gradient `2 coef w_i (y_i - R_i) / B` into `d_y` (`w_i` the
+/// row weights, default 1; the value is unweighted).
+fn squared_error(
+    y: &[f32],
+    returns: &[f32],
+    coef: f32,
+    weights: Option<&[f32]>,
+    d_y: &mut Vec<f32>,
+) -> f64 {
     let (mut sum, bf) = (0.0f64, returns.len() as f32);
     d_y.clear();
-    for (&y, &r) in y.iter().zip(returns) {
+    for (i, (&y, &r)) in y.iter().zip(returns).enumerate() {
         sum += ((y - r) as f64).powi(2);
-        d_y.push(2.0 * coef * (y - r) / bf);
+        let w = weights.map_or(1.0, |w| w[i]);
+        d_y.push(2.0 * coef * w * (y - r) / bf);
     }
     sum / returns.len() as f64
 }
@@ -278,13 +291,19 @@ pub fn ppo_loss_outputs(
     let entropy = gaussian_entropy(log_std) as f64;
 
     // Value: L_vf and dL/dv.
-    let value_loss = squared_error(ws.vf.output(), mb.returns, c.vf_coef, &mut ws.d_v);
+    let value_loss = squared_error(
+        ws.vf.output(),
+        mb.returns,
+        c.vf_coef,
+        mb.weights,
+        &mut ws.d_v,
+    );
 
     // Q: L_q and dL/dq (skipped when q_coef is 0: its gradient is then exactly zero).
     let mut q_loss = 0.0f64;
     if c.q_coef != 0.0 {
         nets.q.forward(params, mb.xa, b, &mut ws.q);
-        q_loss = squared_error(ws.q.output(), mb.returns, c.q_coef, &mut ws.d_q);
+        q_loss = squared_error(ws.q.output(), mb.returns, c.q_coef, mb.weights, &mut ws.d_q);
     } else {
         ws.d_q.clear();
     }

@@ -587,6 +587,7 @@ fn hand_written_gradients_equal_burn_autodiff() {
             old_log_probs: &old_log_probs,
             advantages: &advantages,
             returns: &returns,
+            weights: None,
         };
         let (clip, ent, vf, qc) = (0.2, 0.01, 0.5, 0.7);
         let mut grads: Vec<Vec<f32>> = params.iter().map(|p| vec![f32::NAN; p.len()]).collect();

@@ -10,6 +10,9 @@
 //! dJ/dA_i       = normalisation backward of dJ/dA^ (when advantages are normalised)
 //!                 + dJ/dR_i = -(dJ/dv_i + dJ/dq_i)          (R = A + V_old, V_old constant)
 //! dJ/dr         = gae_adjoint(dJ/dA)                         (GAE is linear in r)
+//! l_i           = (-min(rho_i A^_i, clip(rho_i) A^_i) + c_vf (v_i - R_i)^2 + c_q (q_i - R_i)^2) / B
+//!                 the row terms: J_inner = sum_i l_i - c_ent H; with row weights w_i every
+//!                 per-row gradient above is scaled by w_i (A^'s mean and std stay constants)
 //! P             = 1 / (sqrt(v / (1 - beta_2^t)) + eps)       Adam's frozen second moments
 //! step size     = learning_rate * n_epochs * ceil(n / batch_size)
 //! ```
@@ -65,18 +68,11 @@ pub(super) struct Scratch {
     grads: Vec<Vec<f32>>,
 }
 
-/// `dJ/dA^_i` of PPO's clipped surrogate `-mean_i min(rho_i A^_i, clip(rho_i) A^_i)` at the
-/// policy means `mu` (`n x act_dim`) and `log_std`: `-rho_i / n` where the unclipped term is
-/// the minimum, else `-clip(rho_i) / n`.
-fn surrogate_advantage_gradient(
-    mu: &[f32],
-    log_std: &[f32],
-    ro: &Rollout,
-    normalized: &[f32],
-    eps: f32,
-) -> Vec<f32> {
-    let (n, ad) = (ro.len(), log_std.len());
-    (0..n)
+/// `rho_i = pi(a_i | s_i, c_i) / pi_old(a_i | s_i, c_i)` of every row at the policy means `mu`
+/// (`n x act_dim`) and `log_std`.
+fn ratios(mu: &[f32], log_std: &[f32], ro: &Rollout) -> Vec<f32> {
+    let ad = log_std.len();
+    (0..ro.len())
         .map(|i| {
             let log_pi: f32 = (0..ad)
                 .map(|j| {
@@ -84,15 +80,55 @@ fn surrogate_advantage_gradient(
                     log_density(z, log_std[j])
                 })
                 .sum();
-            let ratio = (log_pi - ro.log_probs[i]).exp();
+            (log_pi - ro.log_probs[i]).exp()
+        })
+        .collect()
+}
+
+/// `dJ/dA^_i` of PPO's clipped surrogate `-1/n sum_i w_i min(rho_i A^_i, clip(rho_i) A^_i)`:
+/// `-w_i rho_i / n` where the unclipped term is the minimum, else `-w_i clip(rho_i) / n`.
+fn surrogate_advantage_gradient(
+    ratios: &[f32],
+    normalized: &[f32],
+    eps: f32,
+    weights: Option<&[f32]>,
+) -> Vec<f32> {
+    let n = ratios.len();
+    (0..n)
+        .map(|i| {
+            let (ratio, adv) = (ratios[i], normalized[i]);
             let clipped = ratio.clamp(1.0 - eps, 1.0 + eps);
-            let adv = normalized[i];
             let chosen = if ratio * adv <= clipped * adv {
                 ratio
             } else {
                 clipped
             };
-            -chosen / n as f32
+            -chosen * weights.map_or(1.0, |w| w[i]) / n as f32
+        })
+        .collect()
+}
+
+/// The row terms `l_i` of `J_inner` (module docs) after [`ppo_loss_outputs`] left the nets'
+/// outputs in `ws`.
+fn row_terms(
+    ratios: &[f32],
+    normalized: &[f32],
+    returns: &[f32],
+    ws: &Workspace,
+    c: &super::loss::LossCoefficients,
+) -> Vec<f32> {
+    let n = ratios.len();
+    let (v, q) = (ws.vf.output(), (!ws.d_q.is_empty()).then(|| ws.q.output()));
+    (0..n)
+        .map(|i| {
+            let (ratio, adv) = (ratios[i] as f64, normalized[i] as f64);
+            let clipped = ratio.clamp(1.0 - c.clip_range as f64, 1.0 + c.clip_range as f64);
+            let surrogate = (ratio * adv).min(clipped * adv);
+            let value = c.vf_coef as f64 * ((v[i] - returns[i]) as f64).powi(2);
+            let q = q.map_or(0.0, |q| {
+                c.q_coef as f64 * ((q[i] - returns[i]) as f64).powi(2)
+            });
+            ((-surrogate + value + q) / n as f64) as f32
         })
         .collect()
 }
@@ -176,14 +212,15 @@ impl PpoAgent {
         })
     }
 
-    /// `J_inner` at `phi` on the whole rollout and its gradients `parts` (module docs): one
-    /// forward pass, then one backward pass per net for the parameters and the inputs
-    /// together, or for what is asked.
+    /// `J_inner` at `phi` on the whole rollout (its rows weighted by `weights`, default 1)
+    /// and its gradients `parts` (module docs): one forward pass, then one backward pass per
+    /// net for the parameters and the inputs together, or for what is asked.
     pub(super) fn inner_gradient_at(
         &self,
         phi: &[f32],
         ro: &Rollout,
         parts: InnerParts,
+        weights: Option<&[f32]>,
     ) -> Result<InnerGradient> {
         let params = self.buffers_of(phi)?;
         let l = &self.layout;
@@ -193,6 +230,14 @@ impl PpoAgent {
             return Err(MocError::invalid(format!(
                 "ppo: inner gradient of a rollout of {n} rows that does not fit the agent \
                  (obs {od}, context {cd}, action {ad})"
+            )));
+        }
+        if let Some(w) = weights
+            && w.len() != n
+        {
+            return Err(MocError::invalid(format!(
+                "ppo: {} row weights for a rollout of {n} rows",
+                w.len()
             )));
         }
         let (advantages, returns) = ro.gae(self.config.gamma, self.config.gae_lambda);
@@ -225,6 +270,7 @@ impl PpoAgent {
             old_log_probs: &ro.log_probs,
             advantages: &normalized,
             returns: &returns,
+            weights,
         };
         let coefficients = self.coefficients();
         let losses = ppo_loss_outputs(
@@ -235,6 +281,15 @@ impl PpoAgent {
             ws,
             &mut grads[l.log_std],
         );
+        let rho = ratios(ws.pi.output(), &params[l.log_std], ro);
+        let row_terms = row_terms(&rho, &normalized, &returns, ws, &coefficients);
+        let loss = match weights {
+            None => losses.loss as f32,
+            Some(w) => {
+                let weighted: f64 = row_terms.iter().zip(w).map(|(l, w)| (l * w) as f64).sum();
+                (weighted - (coefficients.ent_coef as f64) * losses.entropy) as f32
+            }
+        };
         let contexts = self.backward_parts(&params, ws, grads, n, parts);
         let parameters = if parts.parameters {
             grads.concat()
@@ -243,33 +298,30 @@ impl PpoAgent {
         };
         let rewards = if parts.curriculum {
             let clip = coefficients.clip_range;
-            self.reward_gradient(&params, ws, ro, &advantages, &normalized, clip)
+            let d_normalized = surrogate_advantage_gradient(&rho, &normalized, clip, weights);
+            self.reward_gradient(ws, ro, &advantages, d_normalized)
         } else {
             vec![]
         };
         Ok(InnerGradient {
-            loss: losses.loss as f32,
+            loss,
             parameters,
             rewards,
             contexts,
+            row_terms,
         })
     }
 
-    /// `dJ_inner/dr` per row after [`ppo_loss_outputs`] left `dJ/dmu, dJ/dv, dJ/dq` in `ws`:
-    /// the surrogate's `dJ/dA^`, the normalisation's backward, the value and Q targets' share
+    /// `dJ_inner/dr` per row after [`ppo_loss_outputs`] left `dJ/dmu, dJ/dv, dJ/dq` in `ws`,
+    /// from the surrogate's `dJ/dA^` (`d_normalized`): the normalisation's backward, the value and Q targets' share
     /// (`R = A + V_old`), then GAE's adjoint.
     fn reward_gradient(
         &self,
-        params: &[Vec<f32>],
         ws: &Workspace,
         ro: &Rollout,
         advantages: &[f32],
-        normalized: &[f32],
-        clip: f32,
+        d_normalized: Vec<f32>,
     ) -> Vec<f32> {
-        let log_std = &params[self.layout.log_std];
-        let d_normalized =
-            surrogate_advantage_gradient(ws.pi.output(), log_std, ro, normalized, clip);
         let mut d_adv = if self.config.normalize_advantage {
             normalize_advantages_backward(advantages, &d_normalized)
         } else {
@@ -301,6 +353,9 @@ impl PpoAgent {
         n: usize,
         parts: InnerParts,
     ) -> Vec<f32> {
+        if parts == InnerParts::ROW_TERMS {
+            return vec![]; // the forward pass alone
+        }
         let l = &self.layout;
         let (od, cd, ad) = (l.obs_dim, l.context_dim, l.act_dim);
         let mut d_c = vec![0.0f32; if parts.curriculum { n * cd } else { 0 }];
@@ -345,7 +400,8 @@ impl PpoAgent {
 
 #[cfg(test)]
 mod tests {
-    use super::super::loss::{HALF_LN_2PI, clipped_surrogate, log_prob_t};
+    use super::super::loss::gaussian_entropy;
+    use super::super::loss::{HALF_LN_2PI, log_prob_t};
     use super::super::nets::{cat_cols, mlp_t};
     use super::*;
     use crate::agents::ppo::PpoConfig;
@@ -398,6 +454,7 @@ mod tests {
         agent: &PpoAgent,
         phi: &[Vec<f32>],
         ro: &Rollout,
+        weights: &[f32],
     ) -> (f32, Vec<Vec<f32>>, Vec<f32>, Vec<f32>) {
         let (l, cfg) = (&agent.layout, &agent.config);
         let (od, cd, ad, n) = (l.obs_dim, l.context_dim, l.act_dim, ro.len());
@@ -446,13 +503,17 @@ mod tests {
         let log_std = p[l.log_std].clone();
         let old = tensor1(ro.log_probs.clone(), &dev);
         let ratio = (log_prob_t(mean, log_std.clone(), a.clone()) - old).exp();
-        let pg = clipped_surrogate(ratio, adv_hat, cfg.clip_range);
+        let w = tensor1(weights.to_vec(), &dev);
+        // clipped_surrogate's mean with each row's term weighted.
+        let unclipped = ratio.clone() * adv_hat.clone();
+        let clipped = ratio.clamp(1.0 - cfg.clip_range, 1.0 + cfg.clip_range) * adv_hat;
+        let pg = (unclipped.min_pair(clipped) * w.clone()).mean().neg();
         let entropy = (log_std + (0.5 + HALF_LN_2PI)).sum();
         let v = mlp_t(&p, l.vf, x.clone(), act).squeeze_dim::<1>(1);
         let q = mlp_t(&p, l.q, cat_cols(vec![x, a]), act).squeeze_dim::<1>(1);
         let loss = pg - entropy * cfg.ent_coef
-            + (v - ret.clone()).square().mean() * cfg.vf_coef
-            + (q - ret).square().mean() * cfg.q_coef;
+            + ((v - ret.clone()).square() * w.clone()).mean() * cfg.vf_coef
+            + ((q - ret).square() * w).mean() * cfg.q_coef;
         let value = to_vec(loss.clone())[0];
         let grads = loss.backward();
         let d_p = p.iter().map(|t| to_vec(t.grad(&grads).unwrap())).collect();
@@ -508,7 +569,7 @@ mod tests {
         agent.set_parameters(&phi).unwrap();
         let ro = rollout(&mut agent, 2, 8);
         let got = agent.inner_gradient(&phi, &ro, InnerParts::ALL).unwrap();
-        let (loss, d_p, d_r, d_c) = burn_inner(&agent, &agent.params, &ro);
+        let (loss, d_p, d_r, d_c) = burn_inner(&agent, &agent.params, &ro, &vec![1.0; ro.len()]);
         assert!(
             (got.loss - loss).abs() < 1e-5 * (1.0 + loss.abs()),
             "{} vs {loss}",
@@ -535,5 +596,57 @@ mod tests {
             d_c.iter().any(|g| g.abs() > 1e-2),
             "a context gradient worth comparing"
         );
+    }
+
+    /// Catches row terms or row weights that do not match the loss: the row terms not
+    /// summing to `J_inner + c_ent H` (e.g. a per-row term divided by the copy's rows instead
+    /// of the batch's, or the entropy counted per row), and the weighted gradients in
+    /// `phi`, `r` and `c` against burn's autodiff of `sum_i w_i l_i - c_ent H` with weights
+    /// on both sides of 1.
+    #[test]
+    fn row_terms_sum_to_the_inner_loss_and_weights_scale_them_as_autodiff_does() {
+        let config = PpoConfig {
+            net_arch: vec![8, 8],
+            activation: Activation::Tanh,
+            gamma: 0.9,
+            gae_lambda: 0.8,
+            ent_coef: 0.01,
+            clip_range: 0.2,
+            ..PpoConfig::default()
+        };
+        let init = AgentInit {
+            obs_dim: 3,
+            action: BoxSpace::uniform(2, -1.0, 1.0),
+            context_dim: 2,
+            n_envs: 2,
+            seed: 5,
+        };
+        let mut agent = PpoAgent::new(config, init).unwrap();
+        let phi = agent.parameters().unwrap();
+        let ro = rollout(&mut agent, 2, 8);
+        let plain = agent.inner_gradient(&phi, &ro, InnerParts::ALL).unwrap();
+        let entropy = gaussian_entropy(&agent.params[agent.layout.log_std]);
+        let sum: f32 = plain.row_terms.iter().sum();
+        assert!(
+            (sum - agent.config.ent_coef * entropy - plain.loss).abs() < 1e-5,
+            "row terms {sum} - c_ent H vs J_inner {}",
+            plain.loss
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let w: Vec<f32> = (0..ro.len()).map(|_| rng.random_range(0.0..2.0)).collect();
+        let got = agent
+            .weighted_inner_gradient(&phi, &ro, InnerParts::ALL, &w)
+            .unwrap();
+        let (loss, d_p, d_r, d_c) = burn_inner(&agent, &agent.params, &ro, &w);
+        assert!((got.loss - loss).abs() < 1e-5, "{} vs {loss}", got.loss);
+        close(&got.parameters, &d_p.concat(), "weighted dJ/dphi");
+        close(&got.rewards, &d_r, "weighted dJ/dr");
+        close(&got.contexts, &d_c, "weighted dJ/dc");
+        assert!(got.row_terms == plain.row_terms, "row terms are unweighted");
+        let forward = agent
+            .inner_gradient(&phi, &ro, InnerParts::ROW_TERMS)
+            .unwrap();
+        assert!(forward.row_terms == plain.row_terms && forward.loss == plain.loss);
+        assert!(forward.parameters.is_empty() && forward.rewards.is_empty());
     }
 }
