@@ -219,24 +219,42 @@ fn the_score_function_estimate_is_unbiased_on_a_known_gradient() {
 }
 
 /// Catches a score in the wrong coordinates (the box's `[-1, 1]` instead of the context's,
-/// where the outer step's chain takes it) or drawn from another noise than the episode got:
-/// through the curriculum's own draws, 40k episodes of one generation (an initial-state
-/// module on the fake env), `J = |s0 - x*|^2` of the start each episode ran from, the
+/// where the outer step's chain takes it), drawn from another noise than the episode got, or
+/// a rejected plan's draw kept as an episode's: through the curriculum's own draws, 40k
+/// episodes of one generation (an initial-state module, the fake env's spec with a start box
+/// of half-widths 4 and 1), `J = |s0 - x*|^2` of the start each episode ran from, the
 /// estimate of `dE[J]/dc` against the closed form scaled to the box.
 #[test]
 fn the_curriculums_episode_scores_estimate_the_gradient_in_context_coordinates() {
-    let mut moc = moc(scored(modules(&[
+    moc_plugins::link();
+    let config = scored(modules(&[
         serde_json::json!({"type": "initial-state", "hidden": 3}),
-    ])));
-    let space = env_spec().initial_state.unwrap();
+    ]));
+    let mut init = init(GAMMA, 0.0);
+    let space = moc_api::BoxSpace::new(vec![-3.0, 0.0], vec![5.0, 2.0]).unwrap();
+    init.env.initial_state = Some(space.clone());
+    let mut moc = MocCurriculum::new(config, &init).unwrap();
     let n = 40_000;
-    let (mut starts, x_star) = (vec![], [0.1f32, -0.2]);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let tasks: Vec<moc_api::TaskSpec> = (0..7)
+        .map(|k| moc_api::TaskSpec {
+            initial_state: Some(space.sample(&mut rng)),
+            ..target(k)
+        })
+        .collect();
+    let (mut starts, x_star) = (vec![], [0.5f32, 1.2]);
     for k in 0..n {
-        let plan = moc.begin_episode(0, &target(k as u64 % 7)).unwrap();
+        let plan = moc.begin_episode(0, &tasks[k % 7]).unwrap();
         starts.push(plan.task.initial_state.unwrap());
     }
+    let plan = moc.begin_episode(0, &tasks[0]).unwrap();
+    moc.task_rejected(0, &plan, &moc_api::MocError::invalid("inside a wall"));
     let scores = moc.episode_scores(0);
-    assert_eq!(scores.len(), n, "one draw per episode");
+    assert_eq!(
+        scores.len(),
+        n,
+        "one draw per episode, none for the rejected plan"
+    );
     let generated = moc.current_initial_state(0).unwrap();
     let mu_unit = space.to_unit(&generated);
     let sigma = MocConfig::default().exploration_noise as f64;

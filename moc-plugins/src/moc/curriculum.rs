@@ -67,8 +67,8 @@ pub(super) struct Record {
     /// The context it gave (before noise), to recover each episode's constant noise.
     #[serde(with = "f32_bits")]
     pub context: Vec<f32>,
-    /// Every accepted episode's draw, in the order the episodes began (`score_function`;
-    /// empty without it).
+    /// Every planned episode's draw, in the order the episodes began (`score_function`;
+    /// empty without it; a rejected plan's is removed).
     pub draws: Vec<Draw>,
 }
 
@@ -397,7 +397,10 @@ impl Curriculum for MocCurriculum {
         };
         if self.config.score_function {
             let record = self.records.get_mut(&curricula.tag).expect("recorded");
-            record.draws.push(Draw { score: d_log_p });
+            record.draws.push(Draw {
+                context: context.clone(),
+                score: d_log_p,
+            });
         }
         let copy = &mut self.copies[e];
         copy.running_potential = curricula.potential.clone();

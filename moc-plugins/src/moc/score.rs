@@ -28,10 +28,15 @@ use super::exact::f32_bits;
 /// average over about 1 / BASELINE_RATE outer episodes).
 pub const BASELINE_RATE: f32 = 0.2;
 
-/// One episode's drawn point: `d log p / d c` of the draw in every context column (zeros
-/// outside the generated goal and initial state).
+/// One planned episode's draw: the context the agent got (the noisy point) and
+/// `d log p / d c` of the draw in every context column (zeros outside the generated goal and
+/// initial state).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Draw {
+    /// The plan's context, which every row of its episode carries: how the outer step finds
+    /// an episode's draw (a plan that never ran, e.g. rejected, matches no rows).
+    #[serde(with = "f32_bits")]
+    pub context: Vec<f32>,
     /// `d log p(u) / d c`, `context_dim` values.
     #[serde(with = "f32_bits")]
     pub score: Vec<f32>,

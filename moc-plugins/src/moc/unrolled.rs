@@ -459,7 +459,7 @@ impl MocCurriculum {
     /// `sum_k (J_k - b) d log p(u_k)/dc`, `J_k` the sum over episode k's rows, `b` the copy's
     /// baseline (0 before its first outer step); and each copy's mean `J_k`.
     fn score_term(&self, rollout: &Rollout, influence: &[f32]) -> Result<ScoreTerm> {
-        let n_envs = rollout.n_envs;
+        let (n_envs, cd) = (rollout.n_envs, rollout.context_dim);
         let mut term = ScoreTerm::default();
         for (tag, record) in &self.records {
             let Some(first) = rollout.tags.iter().position(|t| t == tag) else {
@@ -467,29 +467,36 @@ impl MocCurriculum {
             };
             // A generation belongs to one copy: the column of its rows.
             let e = first % n_envs;
-            let (mut returns, mut open) = (vec![], false);
+            let (mut returns, mut scores, mut open) = (vec![], vec![], false);
+            let mut next_draw = 0;
             for i in (e..rollout.len()).step_by(n_envs) {
                 if rollout.tags[i] != *tag {
                     continue;
                 }
                 if !open {
+                    // The episode's draw: the next one whose context its rows carry (plans
+                    // that never ran are skipped; draws are in the order episodes began).
+                    let context = &rollout.contexts[i * cd..(i + 1) * cd];
+                    let found = record.draws[next_draw..]
+                        .iter()
+                        .position(|d| d.context == context)
+                        .ok_or_else(|| {
+                            MocError::invalid(format!(
+                                "moc.score_function: the episode of generation {tag} at row {i} \
+                                 has no recorded draw"
+                            ))
+                        })?;
+                    next_draw += found + 1;
+                    scores.push(&record.draws[next_draw - 1].score[..]);
                     returns.push(0.0f64);
                 }
                 *returns.last_mut().expect("opened") += influence[i] as f64;
                 // The next row of the column begins a new episode after an end.
                 open = !(rollout.terminated[i] || rollout.truncated[i]);
             }
-            if returns.len() > record.draws.len() {
-                return Err(MocError::invalid(format!(
-                    "moc.score_function: generation {tag} ran {} episodes but recorded {} draws",
-                    returns.len(),
-                    record.draws.len()
-                )));
-            }
             let returns: Vec<f32> = returns.into_iter().map(|j| j as f32).collect();
-            let scores: Vec<&[f32]> = record.draws.iter().map(|d| &d.score[..]).collect();
             let baseline = self.copies[e].baseline.first().copied().unwrap_or(0.0);
-            let d = score::reinforce(&returns, &scores[..returns.len()], baseline);
+            let d = score::reinforce(&returns, &scores, baseline);
             term.rows.push(first);
             term.d_context.extend(d);
             let mean = returns.iter().sum::<f32>() / returns.len() as f32;
