@@ -185,9 +185,8 @@ fn reinforce_estimate(
     (mean, se)
 }
 
-/// Catches a biased score: the sign flipped, `z / sigma` without the clamp's point masses
-/// (biased where the box edge clips ~30% of the draws), `1 / sigma^2` instead of
-/// `1 / sigma`, or a baseline that enters the expectation. On `J = |u - x*|^2` with a known
+/// Catches a biased score: the sign flipped, `z / sigma^2` instead of `z / sigma`, or a
+/// baseline that enters the expectation. On `J = |u - x*|^2` with a known
 /// `dE[J]/dmu` (closed form above), one coordinate inside the box and one near an edge, the
 /// mean of 200k seeded draws lies within 4 standard errors (each from the same draws; a
 /// correct estimator misses by more with probability 6e-5 per coordinate).
@@ -308,8 +307,9 @@ fn the_score_function_term_is_deterministic_and_changes_the_step() {
 }
 
 /// Catches score-function state a checkpoint does not carry: each copy's baseline (set by
-/// the first outer steps, used by the later ones) and the episodes' draws of the running
-/// outer episode. A checkpoint mid outer episode continues bit for bit.
+/// the first outer steps, used by the later ones) and the draws of the outer episode's
+/// episodes (the checkpoint falls after its rollout, before its outer step). A checkpoint
+/// there continues bit for bit.
 #[test]
 fn a_checkpoint_mid_outer_episode_continues_bit_for_bit_with_the_score_function_term() {
     let config = scored(all_modules_tiny());
@@ -320,12 +320,20 @@ fn a_checkpoint_mid_outer_episode_continues_bit_for_bit_with_the_score_function_
         agent_a.learn(&rollout).unwrap();
         a.after_learn(&mut agent_a, &rollout).unwrap();
     }
-    a.begin_episode(0, &target(4)).unwrap();
+    let rollout = inner_loop(&mut a, &mut agent_a, 12);
     let text = serde_json::to_string(&a.save().unwrap()).unwrap();
     let mut b = moc(config);
     b.load(serde_json::from_str(&text).unwrap()).unwrap();
     let mut agent_b = ppo(b.context_dim());
     agent_b.load(&agent_a.save().unwrap()).unwrap();
+    agent_a.learn(&rollout).unwrap();
+    agent_b.learn(&rollout).unwrap();
+    a.after_learn(&mut agent_a, &rollout).unwrap();
+    b.after_learn(&mut agent_b, &rollout).unwrap();
+    assert!(
+        a.parameters() == b.parameters(),
+        "the outer step after the checkpoint"
+    );
     for _ in 0..2 {
         let ra = inner_loop(&mut a, &mut agent_a, 12);
         let rb = inner_loop(&mut b, &mut agent_b, 12);

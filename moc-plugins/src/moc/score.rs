@@ -8,7 +8,11 @@
 //! d log p(u_k)/d mu = z_k / sigma                            inside the box
 //!                   = -pdf(a) / (sigma Phi(a)),  a = (-1 - mu) / sigma    clamped at -1
 //!                   =  pdf(b) / (sigma (1 - Phi(b))),  b = (1 - mu) / sigma   clamped at +1
-//!                                                            (the clamp's point masses)
+//!                                                            (the clamp's point masses:
+//!                                                            E[z | clamped] / sigma, so
+//!                                                            z / sigma Rao-Blackwellised;
+//!                                                            both unbiased, this one with
+//!                                                            less variance at the edges)
 //! dJ/dmu    ~ sum_k (J_k - b) d log p(u_k)/d mu              J_k: episode k's influence on
 //!                                                            J_outer (unrolled.rs), b: the
 //!                                                            copy's baseline
