@@ -414,6 +414,28 @@ mod tests {
 
     /// A rollout of `n_envs x n_steps` random rows with episode ends inside and old
     /// log-probs around the agent's own, so that ratios fall on both sides of the clip.
+    /// The small agent the autodiff comparisons run on: 8x8 tanh nets, a 2-d context and
+    /// 2 copies, with every loss term (entropy, clipping, GAE) active.
+    fn small_agent() -> PpoAgent {
+        let config = PpoConfig {
+            net_arch: vec![8, 8],
+            activation: Activation::Tanh,
+            gamma: 0.9,
+            gae_lambda: 0.8,
+            ent_coef: 0.01,
+            clip_range: 0.2,
+            ..PpoConfig::default()
+        };
+        let init = AgentInit {
+            obs_dim: 3,
+            action: BoxSpace::uniform(2, -1.0, 1.0),
+            context_dim: 2,
+            n_envs: 2,
+            seed: 5,
+        };
+        PpoAgent::new(config, init).unwrap()
+    }
+
     fn rollout(agent: &mut PpoAgent, n_envs: usize, n_steps: usize) -> Rollout {
         let (od, cd, ad) = (
             agent.layout.obs_dim,
@@ -542,23 +564,7 @@ mod tests {
     /// loss, with terminations and a truncation inside the rollout.
     #[test]
     fn the_inner_gradient_is_burns_autodiff_in_parameters_rewards_and_contexts() {
-        let config = PpoConfig {
-            net_arch: vec![8, 8],
-            activation: Activation::Tanh,
-            gamma: 0.9,
-            gae_lambda: 0.8,
-            ent_coef: 0.01,
-            clip_range: 0.2,
-            ..PpoConfig::default()
-        };
-        let init = AgentInit {
-            obs_dim: 3,
-            action: BoxSpace::uniform(2, -1.0, 1.0),
-            context_dim: 2,
-            n_envs: 2,
-            seed: 5,
-        };
-        let mut agent = PpoAgent::new(config, init).unwrap();
+        let mut agent = small_agent();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let phi: Vec<f32> = agent
             .parameters()
@@ -605,23 +611,7 @@ mod tests {
     /// on both sides of 1.
     #[test]
     fn row_terms_sum_to_the_inner_loss_and_weights_scale_them_as_autodiff_does() {
-        let config = PpoConfig {
-            net_arch: vec![8, 8],
-            activation: Activation::Tanh,
-            gamma: 0.9,
-            gae_lambda: 0.8,
-            ent_coef: 0.01,
-            clip_range: 0.2,
-            ..PpoConfig::default()
-        };
-        let init = AgentInit {
-            obs_dim: 3,
-            action: BoxSpace::uniform(2, -1.0, 1.0),
-            context_dim: 2,
-            n_envs: 2,
-            seed: 5,
-        };
-        let mut agent = PpoAgent::new(config, init).unwrap();
+        let mut agent = small_agent();
         let phi = agent.parameters().unwrap();
         let ro = rollout(&mut agent, 2, 8);
         let plain = agent.inner_gradient(&phi, &ro, InnerParts::ALL).unwrap();
